@@ -1,0 +1,1 @@
+"""scenarios/pick_place."""

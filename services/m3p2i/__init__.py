@@ -1,0 +1,1 @@
+"""services/m3p2i."""
