@@ -1,1 +1,65 @@
-"""schemas."""
+"""The wire contract: message models, msgpack codec, key expressions, version.
+
+Algorithm cores and services exchange only these messages; see
+:mod:`.messages` for the models, :mod:`.codec` for the bytes and :mod:`.keys`
+for where they travel.
+"""
+
+from . import keys
+from .codec import DecodeError, decode, encode
+from .keys import RobotKeys, validate_name, worker_key, worker_liveliness
+from .messages import (
+    MESSAGE_TYPES,
+    Ack,
+    Command,
+    ControllerState,
+    Disturbance,
+    Health,
+    InfoRequest,
+    Message,
+    Observation,
+    Plan,
+    PlanAlternative,
+    PlannerState,
+    ResetReply,
+    ResetRequest,
+    RolloutGroup,
+    RolloutRequest,
+    RolloutResult,
+    State,
+)
+from .ndarray import ArraySpec, F64Matrix, F64Vector
+from .version import SCHEMA_VERSION
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "SCHEMA_VERSION",
+    "Ack",
+    "ArraySpec",
+    "Command",
+    "ControllerState",
+    "DecodeError",
+    "Disturbance",
+    "F64Matrix",
+    "F64Vector",
+    "Health",
+    "InfoRequest",
+    "Message",
+    "Observation",
+    "Plan",
+    "PlanAlternative",
+    "PlannerState",
+    "ResetReply",
+    "ResetRequest",
+    "RobotKeys",
+    "RolloutGroup",
+    "RolloutRequest",
+    "RolloutResult",
+    "State",
+    "decode",
+    "encode",
+    "keys",
+    "validate_name",
+    "worker_key",
+    "worker_liveliness",
+]

@@ -1,0 +1,423 @@
+"""Message and reply models of the wire contract (pydantic v2).
+
+Every model derives from :class:`Message`: it carries ``schema_version``,
+``seq`` (per-publisher sequence number), ``sim_time`` (simulation seconds) and
+``wall_time`` (Unix seconds). Unknown fields are refused (``extra="forbid"``),
+floats must be finite, arrays are typed (see :mod:`m3p2i_aip.schemas.ndarray`).
+Units: metres, radians, seconds, unless a field says otherwise.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    JsonValue,
+    StringConstraints,
+    field_validator,
+    model_validator,
+)
+
+from .keys import NAME_PATTERN
+from .ndarray import ArraySpec, F64Vector, arrays_equal
+from .version import SCHEMA_VERSION
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "Ack",
+    "Command",
+    "ControllerState",
+    "Disturbance",
+    "DisturbanceKind",
+    "Health",
+    "InfoRequest",
+    "Message",
+    "Name",
+    "Observation",
+    "ParamValue",
+    "Plan",
+    "PlanAlternative",
+    "PlanStatus",
+    "PlannerState",
+    "ResetReply",
+    "ResetRequest",
+    "RolloutGroup",
+    "RolloutRequest",
+    "RolloutResult",
+    "State",
+]
+
+#: A robot, scenario, service, object, action or cost name (one key chunk).
+Name = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
+#: A value of an action or cost parameter.
+ParamValue = bool | int | float | str | list[float]
+#: A pose override: position ``(3,)`` or position + quaternion wxyz ``(7,)``; metres.
+_Pose = Annotated[npt.NDArray[np.float64], ArraySpec("float64", shape=(None,), max_size=7)]
+#: Named float64 arrays of any shape, e.g. ``{"dyn_obstacle_pos": (3,)}``.
+_NamedArrays = dict[Name, Annotated[npt.NDArray[np.float64], ArraySpec("float64")]]
+
+PlanStatus = Literal["action", "idle_success", "idle_fail"]
+DisturbanceKind = Literal["move_object", "steal", "start_obstacle", "stop_obstacle"]
+
+
+class Message(BaseModel):
+    """Common header of every message.
+
+    Attributes:
+        schema_version: must equal :data:`~m3p2i_aip.schemas.version.SCHEMA_VERSION`.
+        seq: sequence number set by the sender, ``>= 0``.
+        sim_time: simulation time the message refers to, seconds.
+        wall_time: sender's wall clock when the message was made, Unix seconds.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=False)
+
+    schema_version: int = Field(default=SCHEMA_VERSION, json_schema_extra={"const": SCHEMA_VERSION})
+    seq: int = Field(default=0, ge=0)
+    sim_time: float = Field(default=0.0, ge=0.0)
+    wall_time: float = Field(default_factory=time.time, ge=0.0)
+
+    @field_validator("schema_version")
+    @classmethod
+    def _check_version(cls, value: int) -> int:
+        if value != SCHEMA_VERSION:
+            raise ValueError(f"schema_version {value} is not supported, expected {SCHEMA_VERSION}")
+        return value
+
+    def __eq__(self, other: object) -> bool:
+        """Field-wise equality that understands numpy arrays."""
+        if type(self) is not type(other):
+            return NotImplemented
+        assert isinstance(other, BaseModel)
+        return arrays_equal(dict(self), dict(other))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+class InfoRequest(Message):
+    """Empty request of the ``planner/state`` and ``controller/state`` queryables."""
+
+
+class Ack(Message):
+    """Generic reply: ``ok`` or an ``error`` text (e.g. of ``disturbance/inject``)."""
+
+    ok: bool
+    error: str = ""
+
+
+class State(Message):
+    """Full state of one robot's world, published by the bridge every tick.
+
+    Attributes:
+        robot: robot namespace.
+        scenario: scenario name, e.g. ``push_pull``.
+        episode: episode id, increased by every reset.
+        qpos: generalised positions ``(nq,)`` of the world model (m, rad, quaternions).
+        qvel: generalised velocities ``(nv,)`` (m/s, rad/s).
+        extras: named extra arrays, e.g. ``dyn_obstacle_pos`` ``(3,)`` m and
+            ``dyn_obstacle_vel`` ``(3,)`` m/s.
+    """
+
+    robot: Name
+    scenario: Name
+    episode: int = Field(ge=0)
+    qpos: F64Vector
+    qvel: F64Vector
+    extras: _NamedArrays = Field(default_factory=dict)
+
+
+class Command(Message):
+    """Control command from the controller to the bridge.
+
+    Attributes:
+        robot: robot namespace.
+        episode: episode the command was computed in (the bridge drops others).
+        ctrl: actuator command ``(nu,)`` (e.g. m/s for velocity actuators).
+        for_sim_time: sim time of the state the command was computed from, s.
+    """
+
+    robot: Name
+    episode: int = Field(ge=0)
+    ctrl: F64Vector
+    for_sim_time: float = Field(ge=0.0)
+
+
+class Observation(Message):
+    """Symbolic observations from the observer, e.g. ``{"goal": 0, "reach": 1}``."""
+
+    robot: Name
+    episode: int = Field(ge=0)
+    values: dict[Name, int]
+
+
+class PlanAlternative(BaseModel):
+    """One alternative of a plan: an action, its parameters and its cost function.
+
+    Attributes:
+        action: action template name, e.g. ``push``.
+        params: action parameters, e.g. ``{"target": "box"}``.
+        cost: name of the cost function the controller uses for it.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    action: Name
+    params: dict[str, ParamValue] = Field(default_factory=dict)
+    cost: Name
+
+
+class Plan(Message):
+    """Planner output: a status and the ordered alternatives (best first).
+
+    ``status == "action"`` requires at least one alternative.
+    """
+
+    robot: Name
+    episode: int = Field(ge=0)
+    status: PlanStatus
+    alternatives: list[PlanAlternative] = Field(default_factory=list, max_length=16)
+
+    @model_validator(mode="after")
+    def _check_alternatives(self) -> Plan:
+        if self.status == "action" and not self.alternatives:
+            raise ValueError("a plan with status 'action' needs at least one alternative")
+        return self
+
+
+class Disturbance(Message):
+    """A disturbance applied by the bridge.
+
+    Attributes:
+        robot: robot namespace.
+        kind: ``move_object`` (needs ``pose``), ``steal`` (the object leaves the
+            robot's reach, ``pose`` optional), ``start_obstacle`` (needs
+            ``velocity``), ``stop_obstacle``.
+        target: object name in the scenario, e.g. ``box`` or ``dyn_obstacle``.
+        pose: position ``(3,)`` or position + quaternion wxyz ``(7,)``, m.
+        velocity: linear velocity ``(3,)``, m/s.
+    """
+
+    robot: Name
+    kind: DisturbanceKind
+    target: Name
+    pose: _Pose | None = None
+    velocity: Annotated[npt.NDArray[np.float64], ArraySpec("float64", shape=(3,))] | None = None
+
+    @model_validator(mode="after")
+    def _check_kind(self) -> Disturbance:
+        if self.pose is not None and self.pose.shape not in ((3,), (7,)):
+            raise ValueError(f"pose must have shape (3,) or (7,), got {self.pose.shape}")
+        if self.kind == "move_object" and self.pose is None:
+            raise ValueError("kind 'move_object' needs a pose")
+        if self.kind == "start_obstacle" and self.velocity is None:
+            raise ValueError("kind 'start_obstacle' needs a velocity")
+        return self
+
+
+class ResetRequest(Message):
+    """Ask the bridge to start a new episode.
+
+    Attributes:
+        scenario: scenario name.
+        case: benchmark case of the scenario, e.g. ``middle-corner``.
+        seed: random seed of the episode.
+        robot_pose, box_pose, goal_pose: optional overrides of the case's start,
+            position ``(3,)`` or position + quaternion ``(7,)``, m.
+    """
+
+    scenario: Name
+    case: Name
+    seed: int = Field(default=0, ge=0)
+    robot_pose: _Pose | None = None
+    box_pose: _Pose | None = None
+    goal_pose: _Pose | None = None
+
+
+class ResetReply(Message):
+    """Reply of ``bridge/reset``: ``ok`` and the new ``episode`` id, or an ``error``."""
+
+    ok: bool
+    error: str = ""
+    episode: int = Field(default=0, ge=0)
+
+
+class PlannerState(Message):
+    """Reply of ``planner/state``.
+
+    Attributes:
+        robot: robot namespace.
+        episode: current episode.
+        beliefs: posterior over the states of each factor, ``{factor: (n_states,)}``.
+        free_energies: free energy per evaluated policy, ``{policy: F}`` (nats).
+        status: status of the latest plan.
+        alternatives: the latest plan's alternatives.
+        step_ms: duration of the latest planning step, ms.
+    """
+
+    robot: Name
+    episode: int = Field(ge=0)
+    beliefs: dict[Name, F64Vector] = Field(default_factory=dict)
+    free_energies: dict[str, float] = Field(default_factory=dict)
+    status: PlanStatus = "idle_fail"
+    alternatives: list[PlanAlternative] = Field(default_factory=list)
+    step_ms: float = Field(default=0.0, ge=0.0)
+
+
+class ControllerState(Message):
+    """Reply of ``controller/state``; arrays are ``(n_alt,)``, one entry per alternative.
+
+    Attributes:
+        robot: robot namespace.
+        episode: current episode.
+        alternatives: the alternatives being controlled.
+        weight_shares: share of the blended update each alternative got, sums to 1.
+        best_costs: lowest rollout cost per alternative.
+        eta: effective sample size per alternative.
+        beta: inverse temperature per alternative.
+        timings_ms: durations of the latest iteration, e.g. ``{"rollout": 20.1}``, ms.
+        rate_hz: achieved control rate, Hz.
+    """
+
+    robot: Name
+    episode: int = Field(ge=0)
+    alternatives: list[PlanAlternative] = Field(default_factory=list)
+    weight_shares: F64Vector
+    best_costs: F64Vector
+    eta: F64Vector
+    beta: F64Vector
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+    rate_hz: float = Field(default=0.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _check_lengths(self) -> ControllerState:
+        n = len(self.alternatives)
+        for name in ("weight_shares", "best_costs", "eta", "beta"):
+            if getattr(self, name).shape != (n,):
+                raise ValueError(f"{name} must have shape ({n},), one entry per alternative")
+        return self
+
+
+class RolloutGroup(BaseModel):
+    """Samples ``[start, stop)`` of a rollout request scored with one cost.
+
+    Attributes:
+        key: alternative key (the controller's label for the group).
+        cost: cost function name.
+        cost_params: parameters of the cost function.
+        start, stop: sample index range along the ``M`` axis.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    key: str = Field(min_length=1, max_length=128)
+    cost: Name
+    cost_params: dict[str, ParamValue] = Field(default_factory=dict)
+    start: int = Field(ge=0)
+    stop: int = Field(ge=0)
+
+
+class RolloutRequest(Message):
+    """A batch of rollouts for a remote worker (sent with a query, answered by id).
+
+    Attributes:
+        request_id: id the result echoes.
+        scenario: scenario spec the worker builds its rollout model from (JSON-like).
+        initial_state: MuJoCo full-physics state ``(nstate,)``.
+        controls: control sequences ``(M, T, nu)``, float32 or float64.
+        groups: disjoint sample ranges covering ``M`` and their cost functions.
+        env: named arrays the costs need, e.g. ``goal`` ``(3,)``.
+        env_time: sim time the env values refer to, s.
+        deadline: wall time after which the result is useless, Unix seconds.
+    """
+
+    request_id: str = Field(min_length=1, max_length=128)
+    scenario: dict[str, JsonValue]
+    initial_state: F64Vector
+    controls: Annotated[
+        npt.NDArray[Any], ArraySpec(("float64", "float32"), shape=(None, None, None))
+    ]
+    groups: list[RolloutGroup] = Field(min_length=1, max_length=64)
+    env: _NamedArrays = Field(default_factory=dict)
+    env_time: float = Field(default=0.0, ge=0.0)
+    deadline: float = Field(ge=0.0)
+
+    @model_validator(mode="after")
+    def _check_groups(self) -> RolloutRequest:
+        m = self.controls.shape[0]
+        ranges = sorted((g.start, g.stop) for g in self.groups)
+        end = 0
+        for start, stop in ranges:
+            if not start < stop <= m:
+                raise ValueError(
+                    f"group range [{start}, {stop}) must satisfy start < stop <= M={m}"
+                )
+            if start < end:
+                raise ValueError(f"group ranges overlap at sample {start}")
+            end = stop
+        return self
+
+
+class RolloutResult(Message):
+    """A worker's answer: the per-step costs of every rollout.
+
+    Attributes:
+        request_id: id of the request.
+        worker_id: the worker that computed it.
+        costs: cost of each sample at each step ``(M, T)``; workers clip
+            diverged rollouts to a large finite penalty.
+        compute_ms: worker compute time, ms.
+    """
+
+    request_id: str = Field(min_length=1, max_length=128)
+    worker_id: Name
+    costs: Annotated[npt.NDArray[np.float64], ArraySpec("float64", shape=(None, None))]
+    compute_ms: float = Field(ge=0.0)
+
+
+class Health(Message):
+    """Periodic health of one service.
+
+    Attributes:
+        service: service name.
+        id: service instance id.
+        status: ``starting``, ``ok``, ``degraded`` or ``stopping``.
+        uptime_s: seconds since the service started.
+        received, rejected, dropped: per subscribed key expression, payloads
+            decoded, refused by the codec, and lost to a full queue.
+    """
+
+    service: Name
+    id: Name
+    status: Literal["starting", "ok", "degraded", "stopping"]
+    uptime_s: float = Field(default=0.0, ge=0.0)
+    received: dict[str, int] = Field(default_factory=dict)
+    rejected: dict[str, int] = Field(default_factory=dict)
+    dropped: dict[str, int] = Field(default_factory=dict)
+
+
+#: Every top-level message, by class name (used by the JSON Schema export).
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (
+        State,
+        Command,
+        Observation,
+        Plan,
+        Disturbance,
+        ResetRequest,
+        ResetReply,
+        InfoRequest,
+        Ack,
+        PlannerState,
+        ControllerState,
+        RolloutRequest,
+        RolloutResult,
+        Health,
+    )
+}
