@@ -142,9 +142,7 @@ def _pick_subnet() -> ipaddress.IPv4Network:
     used = _used_ipv4_networks()
     for _ in range(_TRIES):
         index = secrets.randbelow(2 ** (30 - _SUBNET_BASE.prefixlen))
-        subnet = ipaddress.IPv4Network(
-            (int(_SUBNET_BASE.network_address) + 4 * index, 30)
-        )
+        subnet = ipaddress.IPv4Network((int(_SUBNET_BASE.network_address) + 4 * index, 30))
         if not any(subnet.overlaps(net) for net in used):
             return subnet
     raise RuntimeError(f"no free /30 in {_SUBNET_BASE} after {_TRIES} tries")
