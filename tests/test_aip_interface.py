@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import subprocess
+import sys
 from collections.abc import Mapping
 
 import numpy as np
@@ -205,3 +207,11 @@ def test_inspect_plan_idle_success_and_rejection() -> None:
         "reach(grasp=top,obj=cube)",
         "reach(grasp=side,obj=cube)",
     ]
+
+
+def test_core_imports_neither_zenoh_nor_mujoco() -> None:
+    code = (
+        "import sys; import m3p2i_aip.services.aip as aip; aip.build_agent('pick-place'); "
+        "sys.exit(int('zenoh' in sys.modules or 'mujoco' in sys.modules))"
+    )
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

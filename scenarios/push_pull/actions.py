@@ -15,6 +15,8 @@ pull(obj, goal)     -              goal = at_goal
 Desired state: ``goal = at_goal``. Alg. 1 returns ``[push, pull]`` while the
 object is away from the goal and ``idle_success`` once it is there; which of
 the two (or what blend) works is left to the multi-modal motion planner.
+The paper's text also mentions a ``move`` skill; its action table (followed
+here) lists only push and pull, which is all this task needs.
 """
 
 from __future__ import annotations

@@ -11,6 +11,23 @@ Typical use::
     agent = build_agent("push-pull")
     agent.observe({"goal": 1})
     plan = plan_alternatives(agent)      # plan.names == ("push", "pull")
+
+Where this differs from, or fills in, the paper (Sec. III-A, IV-A) and the
+project reference:
+
+- The paper defers the free-energy formulas to the earlier AIP work; they
+  follow the reference (horizon 2, ``F``, ``G = risk + ambiguity``,
+  ``q = softmax(E - F - G)``), see ``factor_model``. The tau = 1 term of F
+  vanishes, so F is the same for every policy of a factor.
+- The prior update ``D <- norm(D + kappa_d s)`` gets a floor (AgentConfig.d_min)
+  so that beliefs still follow the observations after a long hold.
+- Ties: idle has a small habit (AgentConfig.idle_habit), so a met preference
+  gives idle; a factor whose belief is tied (never observed) satisfies no
+  precondition.
+- Alg. 1 removes actions by grounded key, so two templates of one action name
+  with different parameters (``reach`` top / side grasp) are two alternatives.
+- A desired-state sequence (the BT role) is handled as a reactive sequence
+  (``desired.current_stage``) rather than a full Behavior Tree.
 """
 
 from .agent import AipAgent
