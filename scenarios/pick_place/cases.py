@@ -1,0 +1,147 @@
+"""Benchmark cases, start configurations and the moving stick's script.
+
+Cases:
+- ``vanilla``: cube A on the table in front of the robot, cube B beside it;
+- ``shelf``: cube A on the shelf stand under the plate (a top grasp is
+  blocked, a side grasp works);
+- ``table``: the vanilla placement, named for the top / side grasp study.
+
+A start configuration fixes the arm (home pose, fingers open), both cubes'
+poses (seeded jitter in x, y and yaw) and whether the stick moves. Units:
+metres, radians, seconds; quaternions (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from ..base import Array
+from .arm import ARM_JOINTS, FINGER_JOINTS, FINGER_RANGE, HOME_Q
+from .scene import CUBE_A, CUBE_B, STICK, SceneConfig
+
+Case = Literal["vanilla", "shelf", "table"]
+CASES: tuple[str, ...] = ("vanilla", "shelf", "table")
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """One start state of the scene.
+
+    arm_q: (7,) arm joint angles (rad); fingers: (2,) finger openings (m);
+    cube_a / cube_b: (7,) free-joint qpos, position (3,) then quaternion (4,);
+    stick_moving: whether the stick sweeps (``stick_state``) or stays parked.
+    """
+
+    case: str
+    arm_q: Array
+    fingers: Array
+    cube_a: Array
+    cube_b: Array
+    stick_moving: bool
+
+
+def _yaw_quat(yaw: float) -> Array:
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+def start_configuration(
+    case: str = "vanilla",
+    seed: int | None = None,
+    cfg: SceneConfig | None = None,
+    stick_moving: bool = False,
+) -> StartConfig:
+    """The start state of ``case``; ``seed`` adds bounded uniform jitter to the cubes.
+
+    ``seed=None`` gives the nominal placement. Jitter: x, y within
+    ``cfg.jitter_xy`` (``cfg.shelf_jitter_xy`` for a cube on the shelf) and
+    yaw within ``cfg.jitter_yaw``. Raises ``ValueError`` for unknown cases.
+    """
+    if case not in CASES:
+        raise ValueError(f"unknown pick-place case {case!r}; known: {', '.join(CASES)}")
+    cfg = cfg or SceneConfig()
+    rng = np.random.default_rng(seed) if seed is not None else None
+
+    def jitter(bound: float) -> tuple[float, float, float]:
+        if rng is None:
+            return 0.0, 0.0, 0.0
+        dx, dy = rng.uniform(-bound, bound, 2)
+        return float(dx), float(dy), float(rng.uniform(-cfg.jitter_yaw, cfg.jitter_yaw))
+
+    if case == "shelf":
+        ax, ay = cfg.shelf_xy
+        az = cfg.shelf_cube_z
+        ja = jitter(cfg.shelf_jitter_xy)
+    else:
+        ax, ay = cfg.cube_a_xy
+        az = cfg.table_cube_z
+        ja = jitter(cfg.jitter_xy)
+    jb = jitter(cfg.jitter_xy)
+    bx, by = cfg.cube_b_xy
+    cube_a = np.concatenate([[ax + ja[0], ay + ja[1], az], _yaw_quat(ja[2])])
+    cube_b = np.concatenate([[bx + jb[0], by + jb[1], cfg.table_cube_z], _yaw_quat(jb[2])])
+    return StartConfig(
+        case=case,
+        arm_q=np.array(HOME_Q, dtype=float),
+        fingers=np.full(2, FINGER_RANGE[1]),
+        cube_a=cube_a,
+        cube_b=cube_b,
+        stick_moving=stick_moving,
+    )
+
+
+def stick_state(
+    t: float, cfg: SceneConfig | None = None, moving: bool = True
+) -> tuple[Array, Array]:
+    """The stick's centre position (3,) (m) and velocity (3,) (m/s) at time ``t`` (s).
+
+    Moving: a triangle wave in y between ``cfg.stick_y_range`` at
+    ``cfg.stick_speed``, starting at the low end and moving towards +y.
+    Parked: at ``cfg.stick_parked_y`` with zero velocity.
+    """
+    cfg = cfg or SceneConfig()
+    pos = np.array([cfg.stick_x, cfg.stick_parked_y, cfg.stick_height])
+    vel = np.zeros(3)
+    lo, hi = cfg.stick_y_range
+    span = hi - lo
+    if not moving or cfg.stick_speed == 0.0 or span <= 0.0:
+        return pos, vel
+    s = (cfg.stick_speed * t) % (2 * span)
+    if s <= span:
+        pos[1], vel[1] = lo + s, cfg.stick_speed
+    else:
+        pos[1], vel[1] = hi - (s - span), -cfg.stick_speed
+    return pos, vel
+
+
+def move_stick(
+    model: mujoco.MjModel, data: mujoco.MjData, cfg: SceneConfig | None = None, moving: bool = True
+) -> tuple[Array, Array]:
+    """Set the stick's mocap pose for ``data.time``; return its (position, velocity)."""
+    pos, vel = stick_state(float(data.time), cfg, moving)
+    mocap = int(model.body(STICK).mocapid[0])
+    data.mocap_pos[mocap] = pos
+    return pos, vel
+
+
+def apply_start(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    start: StartConfig,
+    cfg: SceneConfig | None = None,
+) -> None:
+    """Reset ``data`` and write ``start`` into it (qpos, zero velocities, stick pose, forward)."""
+    mujoco.mj_resetData(model, data)
+    for name, q in zip(ARM_JOINTS, start.arm_q, strict=True):
+        data.qpos[model.joint(name).qposadr[0]] = q
+    for name, q in zip(FINGER_JOINTS, start.fingers, strict=True):
+        data.qpos[model.joint(name).qposadr[0]] = q
+    for body, qpos in ((CUBE_A, start.cube_a), (CUBE_B, start.cube_b)):
+        adr = int(model.joint(f"{body}_joint").qposadr[0])
+        data.qpos[adr : adr + 7] = qpos
+    move_stick(model, data, cfg, start.stick_moving)
+    mujoco.mj_forward(model, data)
