@@ -1,0 +1,172 @@
+"""Hand-off from the transport's thread to per-subscription worker threads.
+
+A transport callback only appends the raw payload to a :class:`Mailbox` and
+returns; a :class:`Worker` thread decodes and runs the handler. A mailbox of
+capacity 1 keeps only the newest item (ring semantics for state streams);
+larger mailboxes drop their oldest item when full. Drops are counted in
+:class:`BusStats` together with received, rejected and handler-error counts.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Generic, TypeVar
+
+__all__ = ["BusStats", "EndpointStats", "Mailbox", "Worker", "should_log"]
+
+T = TypeVar("T")
+_log = logging.getLogger("m3p2i.bus")
+
+
+def should_log(count: int) -> bool:
+    """Rate limit for repeated warnings: log the 1st, 10th, 100th, ... and every 1000th."""
+    return count in (1, 10, 100) or count % 1000 == 0
+
+
+@dataclass
+class EndpointStats:
+    """Counters of one subscription, queryable or query key expression.
+
+    Attributes:
+        received: payloads decoded and handed to the handler.
+        rejected: payloads the codec refused.
+        dropped: payloads lost because the mailbox was full (or superseded).
+        handler_errors: handler calls that raised.
+    """
+
+    received: int = 0
+    rejected: int = 0
+    dropped: int = 0
+    handler_errors: int = 0
+
+
+class BusStats:
+    """Thread-safe counters per key expression."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._stats: dict[str, EndpointStats] = {}
+
+    def add(self, key: str, field: str, n: int = 1) -> int:
+        """Add ``n`` to counter ``field`` of ``key``; return the new value."""
+        with self._lock:
+            stats = self._stats.setdefault(key, EndpointStats())
+            value = getattr(stats, field) + n
+            setattr(stats, field, value)
+            return int(value)
+
+    def get(self, key: str) -> EndpointStats:
+        """A copy of the counters of ``key`` (zeros if unknown)."""
+        with self._lock:
+            return EndpointStats(**asdict(self._stats.get(key, EndpointStats())))
+
+    def snapshot(self) -> dict[str, EndpointStats]:
+        """A copy of every counter."""
+        with self._lock:
+            return {k: EndpointStats(**asdict(v)) for k, v in self._stats.items()}
+
+
+class Mailbox(Generic[T]):
+    """A bounded, thread-safe FIFO that evicts its oldest item when full.
+
+    Args:
+        capacity: number of items kept; 1 gives latest-only semantics.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError("mailbox capacity must be >= 1")
+        self._items: collections.deque[T] = collections.deque()
+        self._capacity = capacity
+        self._cond = threading.Condition()
+        self._closed = False
+
+    def put(self, item: T) -> T | None:
+        """Append ``item``; return the evicted oldest item, if any. Never blocks."""
+        with self._cond:
+            if self._closed:
+                return item
+            evicted = self._items.popleft() if len(self._items) >= self._capacity else None
+            self._items.append(item)
+            self._cond.notify()
+            return evicted
+
+    def get(self, timeout: float | None = None) -> T | None:
+        """Pop the oldest item, waiting up to ``timeout`` s; ``None`` if closed or timed out."""
+        with self._cond:
+            if not self._items and not self._closed:
+                self._cond.wait(timeout)
+            if self._items:
+                return self._items.popleft()
+            return None
+
+    def close(self) -> list[T]:
+        """Close the mailbox, wake the worker and return the items left."""
+        with self._cond:
+            self._closed = True
+            left = list(self._items)
+            self._items.clear()
+            self._cond.notify_all()
+            return left
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._items)
+
+
+class Worker(Generic[T]):
+    """A daemon thread that feeds every mailbox item to ``process``.
+
+    ``process`` must not raise; an exception is logged and the worker goes on.
+    """
+
+    def __init__(self, name: str, mailbox: Mailbox[T], process: Callable[[T], None]) -> None:
+        self._mailbox = mailbox
+        self._process = process
+        self._idle = threading.Event()
+        self._idle.set()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._mailbox.get(timeout=0.5)
+            if item is None:
+                if self._mailbox.closed:
+                    return
+                continue
+            self._idle.clear()
+            try:
+                self._process(item)
+            except Exception:
+                _log.exception("worker %s: unexpected error", self._thread.name)
+            finally:
+                if not len(self._mailbox):
+                    self._idle.set()
+
+    def stop(self, timeout: float = 2.0) -> list[T]:
+        """Close the mailbox, join the thread (unless called from it); return unprocessed items."""
+        left = self._mailbox.close()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+        return left
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s until the mailbox is empty and no item is in work."""
+        deadline = time.monotonic() + timeout
+        while True:
+            if self._idle.is_set() and not len(self._mailbox):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.002)
