@@ -1,0 +1,255 @@
+"""Pick-place running costs (paper Section V-B), vectorised numpy over rollout batches.
+
+Every cost implements ``CostFn``: ``(Trajectory, EnvState) -> (K, T)`` and
+reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
+
+- reach(psi) = w_reach |p_ee - (p_A + reach_offset z)|
+  + w_tilt | |z_ee . z_A| / (|z_ee| |z_A|) - psi |.
+  The paper writes the tilt term without the outer absolute value; that form
+  is linear in the cosine and so always minimal at cosine 0 (a side grasp)
+  whatever psi is. The absolute difference is minimal at the desired tilt:
+  psi = 1 top grasp (gripper axis along the cube's z), psi = 0 side grasp.
+  ``reach_offset`` is 0.005 m: the reference aims 0.05 m above the cube from
+  finger link frames about 0.045 m above the pads; our ``ee`` is the grasp
+  point between the pads.
+- pick = w_gripper l + w_pick_reach |p_ee - reach target|, with l the
+  fingertip gap over the full opening (0 closed, 1 open). The paper's pick
+  is the gripper term alone; the reach term keeps the hand on the cube while
+  the fingers close (otherwise the arm noise is free to drag it away).
+- prePlace = w_dist |p_A - P| + w_ori phi(A, B) + w_hold l, with the
+  pre-place point P = p_B + preplace_height z and the paper's symmetric phi;
+  the gripper term (ours) keeps the cube squeezed while it is carried.
+- place = w_gripper (1 - l) + w_place |p_A - (p_B + cube_edge z)|: open the
+  gripper with the cube kept on B.
+- collision (added to every action unless ``collision=False``):
+  w_stick exp(-d_stick / stick_scale) over the ee and both fingertips, with
+  d_stick the distance to the stick's axis segment minus its radius, the
+  stick predicted at constant velocity from ``env.values["stick_pos"]`` /
+  ``["stick_vel"]`` (skipped if absent), plus w_table exp(-h / table_scale)
+  with h the fingertips' height above the table top (clipped at 0).
+
+Units: metres, radians; costs are unitless.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..base import Array, CostFn, CostSpec, EnvState, Trajectory
+from .geometry import (
+    abs_cosine,
+    point_segment_distance,
+    quat_z_axis,
+    symmetric_orientation_error,
+)
+from .scene import (
+    SENSOR_CUBE_A_POS,
+    SENSOR_CUBE_A_QUAT,
+    SENSOR_CUBE_B_POS,
+    SENSOR_CUBE_B_QUAT,
+    SENSOR_EE_POS,
+    SENSOR_EE_ZAXIS,
+    SENSOR_FINGER_LEFT_POS,
+    SENSOR_FINGER_RIGHT_POS,
+    SceneConfig,
+)
+
+ENV_STICK_POS = "stick_pos"
+ENV_STICK_VEL = "stick_vel"
+ACTIONS: tuple[str, ...] = ("reach", "pick", "prePlace", "place")
+GRASPS: dict[str, float] = {"top": 1.0, "side": 0.0}
+
+
+class CostWeights(BaseModel):
+    """Weights and geometry of the pick-place costs (reference defaults where it has them)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    reach: float = Field(default=10.0, ge=0)
+    tilt: float = Field(default=3.0, ge=0)
+    reach_offset: float = Field(default=0.005, description="reach target above cube A, m")
+    gripper: float = Field(default=10.0, ge=0)
+    pick_reach: float = Field(default=10.0, ge=0)
+    preplace_dist: float = Field(default=10.0, ge=0)
+    preplace_ori: float = Field(default=15.0, ge=0)
+    preplace_hold: float = Field(default=5.0, ge=0)
+    preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
+    place: float = Field(default=10.0, ge=0)
+    cube_edge: float = Field(default=0.05, gt=0)
+    max_gap: float = Field(default=0.08, gt=0, description="fingertip gap fully open, m")
+    stick: float = Field(default=10.0, ge=0)
+    stick_scale: float = Field(default=0.05, gt=0)
+    stick_radius: float = Field(default=0.015, ge=0)
+    stick_half_length: float = Field(default=0.25, ge=0)
+    stick_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    table: float = Field(default=1.0, ge=0)
+    table_scale: float = Field(default=0.01, gt=0)
+    table_top: float = 1.0
+
+    @classmethod
+    def for_scene(cls, scene: SceneConfig, **overrides: Any) -> CostWeights:
+        """Weights with the geometry (cube, stick, table) taken from a scene config."""
+        geometry: dict[str, Any] = {
+            "cube_edge": scene.cube_edge,
+            "stick_radius": scene.stick_radius,
+            "stick_half_length": scene.stick_half_length,
+            "stick_axis": (1.0, 0.0, 0.0),
+            "table_top": scene.table_top,
+        }
+        return cls(**{**geometry, **overrides})
+
+
+def gripper_opening(traj: Trajectory, w: CostWeights) -> Array:
+    """Fingertip gap over the full opening, (K, T), 0 closed .. 1 open (clipped)."""
+    gap = np.linalg.norm(traj.s(SENSOR_FINGER_LEFT_POS) - traj.s(SENSOR_FINGER_RIGHT_POS), axis=-1)
+    return np.asarray(np.clip(gap / w.max_gap, 0.0, 1.0))
+
+
+def _reach_target(traj: Trajectory, w: CostWeights) -> Array:
+    return traj.s(SENSOR_CUBE_A_POS) + np.array([0.0, 0.0, w.reach_offset])
+
+
+def reach_cost(traj: Trajectory, env: EnvState, psi: float, w: CostWeights) -> Array:
+    """C_reach(ee, A, psi), (K, T): distance to the reach target plus |tilt cosine - psi|."""
+    dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
+    cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), quat_z_axis(traj.s(SENSOR_CUBE_A_QUAT)))
+    return np.asarray(w.reach * dist + w.tilt * np.abs(cos - psi))
+
+
+def pick_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+    """C_pick, (K, T): close the gripper while the grasp point stays at the reach target."""
+    dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
+    return np.asarray(w.gripper * gripper_opening(traj, w) + w.pick_reach * dist)
+
+
+def preplace_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+    """C_preplace = C_dist + C_ori (+ keep-closed term), (K, T)."""
+    target = traj.s(SENSOR_CUBE_B_POS) + np.array([0.0, 0.0, w.preplace_height])
+    dist = np.linalg.norm(traj.s(SENSOR_CUBE_A_POS) - target, axis=-1)
+    ori = symmetric_orientation_error(traj.s(SENSOR_CUBE_A_QUAT), traj.s(SENSOR_CUBE_B_QUAT))
+    hold = gripper_opening(traj, w)
+    return np.asarray(w.preplace_dist * dist + w.preplace_ori * ori + w.preplace_hold * hold)
+
+
+def place_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+    """C_place, (K, T): open the gripper while cube A stays on cube B's top."""
+    target = traj.s(SENSOR_CUBE_B_POS) + np.array([0.0, 0.0, w.cube_edge])
+    dist = np.linalg.norm(traj.s(SENSOR_CUBE_A_POS) - target, axis=-1)
+    return np.asarray(w.gripper * (1.0 - gripper_opening(traj, w)) + w.place * dist)
+
+
+def stick_prediction(traj: Trajectory, env: EnvState) -> Array | None:
+    """The stick centre after each step, (T, 3), at constant velocity; None if unknown."""
+    if ENV_STICK_POS not in env.values:
+        return None
+    pos = np.asarray(env.values[ENV_STICK_POS], float).reshape(3)
+    vel = np.asarray(env.values.get(ENV_STICK_VEL, np.zeros(3)), float).reshape(3)
+    steps = np.arange(1, traj.sensor.shape[1] + 1, dtype=float)[:, None]
+    return np.asarray(pos + vel * steps * traj.dt)
+
+
+def collision_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+    """Moving-stick and table avoidance for the ee and fingertips, (K, T)."""
+    points = np.stack(
+        [traj.s(SENSOR_EE_POS), traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)],
+        axis=-2,
+    )  # (K, T, 3 points, 3)
+    cost = np.zeros(points.shape[:2])
+    centre = stick_prediction(traj, env)
+    if centre is not None and w.stick > 0:
+        axis = np.asarray(w.stick_axis, float)
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-9) * w.stick_half_length
+        a = (centre - axis)[None, :, None, :]
+        b = (centre + axis)[None, :, None, :]
+        d = np.maximum(point_segment_distance(points, a, b) - w.stick_radius, 0.0)
+        cost += w.stick * np.exp(-d / w.stick_scale).sum(axis=-1)
+    if w.table > 0:
+        h = np.maximum(points[..., 1:, 2] - w.table_top, 0.0)
+        cost += w.table * np.exp(-h / w.table_scale).sum(axis=-1)
+    return cost
+
+
+_Term = Callable[[Trajectory, EnvState], Array]
+
+
+@dataclass(frozen=True)
+class PickPlaceCost:
+    """A CostFn: the action's term plus, if ``collision``, the avoidance term."""
+
+    action: str
+    term: _Term
+    weights: CostWeights
+    collision: bool = True
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def __call__(self, traj: Trajectory, env: EnvState) -> Array:
+        """(K, T) step costs of ``traj``; finite for finite states."""
+        cost = self.term(traj, env)
+        if self.collision:
+            cost = cost + collision_cost(traj, env, self.weights)
+        return np.asarray(cost, dtype=float)
+
+
+def _psi(params: Mapping[str, Any]) -> float:
+    if "psi" in params:
+        return float(params["psi"])
+    grasp = params.get("grasp", "top")
+    if grasp not in GRASPS:
+        raise ValueError(f"unknown grasp {grasp!r}; known: {', '.join(GRASPS)}")
+    return GRASPS[grasp]
+
+
+_PARAMS: dict[str, frozenset[str]] = {
+    "reach": frozenset({"grasp", "psi", "collision", "obj"}),
+    "pick": frozenset({"collision", "obj"}),
+    "prePlace": frozenset({"collision", "obj"}),
+    "place": frozenset({"collision", "obj"}),
+}
+
+
+def build_cost(spec: CostSpec, weights: CostWeights | None = None) -> CostFn:
+    """The CostFn for a symbolic action: ``reach`` / ``pick`` / ``prePlace`` / ``place``.
+
+    Params: ``reach`` takes ``grasp="top" | "side"`` (psi 1 / 0) or a float
+    ``psi``; every action takes ``collision: bool`` (default True) and an
+    ignored ``obj`` name (the scene has one cube to move). Raises
+    ``KeyError`` for unknown actions and ``ValueError`` for unknown params,
+    both naming the valid ones.
+    """
+    w = weights or CostWeights()
+    if spec.action not in _PARAMS:
+        raise KeyError(f"unknown pick-place action {spec.action!r}; known: {', '.join(ACTIONS)}")
+    params = dict(spec.params)
+    extra = set(params) - _PARAMS[spec.action]
+    if extra:
+        known = ", ".join(sorted(_PARAMS[spec.action]))
+        raise ValueError(f"unknown params {sorted(extra)} for {spec.action!r}; known: {known}")
+    collision = bool(params.get("collision", True))
+    term: _Term
+    if spec.action == "reach":
+        psi = _psi(params)
+
+        def term(t: Trajectory, e: EnvState) -> Array:
+            return reach_cost(t, e, psi, w)
+
+    elif spec.action == "pick":
+
+        def term(t: Trajectory, e: EnvState) -> Array:
+            return pick_cost(t, e, w)
+
+    elif spec.action == "prePlace":
+
+        def term(t: Trajectory, e: EnvState) -> Array:
+            return preplace_cost(t, e, w)
+
+    else:
+
+        def term(t: Trajectory, e: EnvState) -> Array:
+            return place_cost(t, e, w)
+
+    return PickPlaceCost(spec.action, term, w, collision, params)

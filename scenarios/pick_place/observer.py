@@ -1,0 +1,179 @@
+"""The paper's symbolic observers for pick and place (Section V-B), as pure numpy.
+
+Each observation is 0 when the state holds and 1 otherwise (the paper's
+convention):
+
+- ``reach``: ``|p_ee - p_A| < reach_threshold``;
+- ``hold``: the fingertip gap ``|p_left - p_right|`` lies in
+  ``(cube_edge - hold_delta, cube_edge + hold_delta)``;
+- ``preplace``: cube A within ``preplace_dist_threshold`` of the pre-place
+  point ``p_B + preplace_height z`` and the symmetric orientation error
+  ``phi(A, B)`` below ``ori_threshold``;
+- ``placed``: cube A within ``placed_dist_threshold`` of the place point
+  ``p_B + cube_edge z`` (resting on B's top), ``phi(A, B)`` below
+  ``ori_threshold`` and, by default, the gripper released (gap above the hold
+  band). The release condition is ours: the pre-place point is only 5 mm
+  above the place point, so without it "placed" would already hold at the
+  pre-place point with the cube still in the hand.
+
+Thresholds are for this model, whose ``ee`` site is the grasp point between
+the finger pads: the reference measured from the finger link frames about
+0.045 m above the pads (hence its 0.055 m reach threshold and 0.05 m reach
+offset); here 0.02 m around the cube centre is the same tolerance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..base import Array, SensorLayout
+from .geometry import symmetric_orientation_error
+from .scene import (
+    SENSOR_CUBE_A_POS,
+    SENSOR_CUBE_A_QUAT,
+    SENSOR_CUBE_B_POS,
+    SENSOR_CUBE_B_QUAT,
+    SENSOR_EE_POS,
+    SENSOR_FINGER_LEFT_POS,
+    SENSOR_FINGER_RIGHT_POS,
+)
+
+OBSERVATION_KEYS: tuple[str, ...] = ("reach", "hold", "preplace", "placed")
+
+
+class ObserverConfig(BaseModel):
+    """Thresholds of the pick-place observers (m, and the unitless phi metric)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    cube_edge: float = Field(default=0.05, gt=0)
+    reach_threshold: float = Field(default=0.02, gt=0)
+    hold_delta: float = Field(default=0.006, gt=0)
+    preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
+    preplace_dist_threshold: float = Field(default=0.03, gt=0)
+    placed_dist_threshold: float = Field(default=0.015, gt=0)
+    ori_threshold: float = Field(default=0.03, gt=0)
+    placed_requires_release: bool = True
+
+
+def finger_gap(left: Array, right: Array) -> Array:
+    """Fingertip positions (..., 3) -> the gap between them (...,) (m)."""
+    return np.asarray(np.linalg.norm(np.asarray(left) - np.asarray(right), axis=-1))
+
+
+def observe_reach(ee_pos: Array, cube_pos: Array, cfg: ObserverConfig | None = None) -> int:
+    """0 if the grasp point is within ``reach_threshold`` of the cube centre, else 1."""
+    cfg = cfg or ObserverConfig()
+    return 0 if float(np.linalg.norm(ee_pos - cube_pos)) < cfg.reach_threshold else 1
+
+
+def observe_hold(left: Array, right: Array, cfg: ObserverConfig | None = None) -> int:
+    """0 if the fingertip gap is within ``cube_edge +- hold_delta``, else 1 (paper eq.)."""
+    cfg = cfg or ObserverConfig()
+    gap = float(finger_gap(left, right))
+    ok = cfg.cube_edge - cfg.hold_delta < gap < cfg.cube_edge + cfg.hold_delta
+    return 0 if ok else 1
+
+
+def _at(
+    cube_a_pos: Array,
+    cube_a_quat: Array,
+    cube_b_pos: Array,
+    cube_b_quat: Array,
+    height: float,
+    dist_threshold: float,
+    ori_threshold: float,
+) -> bool:
+    target = np.asarray(cube_b_pos, float) + np.array([0.0, 0.0, height])
+    dist = float(np.linalg.norm(np.asarray(cube_a_pos, float) - target))
+    ori = float(symmetric_orientation_error(cube_a_quat, cube_b_quat))
+    return dist < dist_threshold and ori < ori_threshold
+
+
+def observe_preplace(
+    cube_a_pos: Array,
+    cube_a_quat: Array,
+    cube_b_pos: Array,
+    cube_b_quat: Array,
+    cfg: ObserverConfig | None = None,
+) -> int:
+    """0 if cube A is at the pre-place point above cube B (distance and phi), else 1."""
+    cfg = cfg or ObserverConfig()
+    ok = _at(
+        cube_a_pos,
+        cube_a_quat,
+        cube_b_pos,
+        cube_b_quat,
+        cfg.preplace_height,
+        cfg.preplace_dist_threshold,
+        cfg.ori_threshold,
+    )
+    return 0 if ok else 1
+
+
+def observe_placed(
+    cube_a_pos: Array,
+    cube_a_quat: Array,
+    cube_b_pos: Array,
+    cube_b_quat: Array,
+    left: Array,
+    right: Array,
+    cfg: ObserverConfig | None = None,
+) -> int:
+    """0 if cube A rests on cube B (distance, phi and, if configured, released), else 1."""
+    cfg = cfg or ObserverConfig()
+    ok = _at(
+        cube_a_pos,
+        cube_a_quat,
+        cube_b_pos,
+        cube_b_quat,
+        cfg.cube_edge,
+        cfg.placed_dist_threshold,
+        cfg.ori_threshold,
+    )
+    if cfg.placed_requires_release:
+        ok = ok and float(finger_gap(left, right)) >= cfg.cube_edge + cfg.hold_delta
+    return 0 if ok else 1
+
+
+def observe(sensors: Mapping[str, Array], cfg: ObserverConfig | None = None) -> dict[str, int]:
+    """All four observations from one state's named sensor values.
+
+    ``sensors`` maps the scene's sensor names (``ee_pos``,
+    ``fingertip_left_pos``, ``fingertip_right_pos``, ``cube_a_pos``,
+    ``cube_a_quat``, ``cube_b_pos``, ``cube_b_quat``) to (3,) / (4,) arrays.
+    Returns ``{"reach", "hold", "preplace", "placed"} -> 0 | 1``.
+    """
+    cfg = cfg or ObserverConfig()
+    ee = np.asarray(sensors[SENSOR_EE_POS], float)
+    left = np.asarray(sensors[SENSOR_FINGER_LEFT_POS], float)
+    right = np.asarray(sensors[SENSOR_FINGER_RIGHT_POS], float)
+    a_pos = np.asarray(sensors[SENSOR_CUBE_A_POS], float)
+    a_quat = np.asarray(sensors[SENSOR_CUBE_A_QUAT], float)
+    b_pos = np.asarray(sensors[SENSOR_CUBE_B_POS], float)
+    b_quat = np.asarray(sensors[SENSOR_CUBE_B_QUAT], float)
+    return {
+        "reach": observe_reach(ee, a_pos, cfg),
+        "hold": observe_hold(left, right, cfg),
+        "preplace": observe_preplace(a_pos, a_quat, b_pos, b_quat, cfg),
+        "placed": observe_placed(a_pos, a_quat, b_pos, b_quat, left, right, cfg),
+    }
+
+
+def observe_sensordata(
+    sensordata: Array, layout: SensorLayout, cfg: ObserverConfig | None = None
+) -> dict[str, int]:
+    """``observe`` on one sensordata vector (nsensor,) read through ``layout``."""
+    names = (
+        SENSOR_EE_POS,
+        SENSOR_FINGER_LEFT_POS,
+        SENSOR_FINGER_RIGHT_POS,
+        SENSOR_CUBE_A_POS,
+        SENSOR_CUBE_A_QUAT,
+        SENSOR_CUBE_B_POS,
+        SENSOR_CUBE_B_QUAT,
+    )
+    return observe({n: layout.get(sensordata, n) for n in names}, cfg)
