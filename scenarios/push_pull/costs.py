@@ -1,0 +1,158 @@
+"""Push-pull cost functions (paper Sec. V-A, eq. C_push, C_pull, C_dyn_obs, phi).
+
+Every cost reads the rollout model's qpos [robot x, robot y, box x, box y,
+box yaw] and ctrl [vx, vy, suction] through ``Trajectory`` and returns
+(K, T) step costs. Weights follow the reference implementation:
+  C_dist(R, O) + C_dist(O, G) = 3 |p_R - p_O| + 30 |p_O - p_G|,
+  C_align_push = 1 h(cos theta), C_align_pull = 7 h(-cos theta),
+  C_act_pull = w h(cos(p_O - p_R, u)), only within ``act_pull_range`` of the
+  box (the reference's gate; the paper's formula has none, and without it a
+  robot far from the box could never approach it under the pull cost).
+C_suction = w u_suction is the effort of the suction the pull skill runs (a
+control cost C(x, v) as the paper's eq. 7 allows; ours, not the reference's):
+when pulling stops making progress, as with the robot wedged between the box
+and a corner goal, it makes pushing the cheaper alternative and the blend
+hands over; while pulling still moves the box it is far smaller than the
+progress it buys. The dynamic-obstacle term w exp(-|p_R - p_D,pred|) predicts the obstacle at
+constant velocity from the environment values ``dyn_pos`` and ``dyn_vel``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..base import Array, CostFn, CostSpec, EnvState, Trajectory
+from .geometry import phi_planar
+
+ROBOT = slice(0, 2)
+BOX = slice(2, 4)
+YAW = 4
+
+
+class CostWeights(BaseModel):
+    """Weights of the push-pull costs (the same for every skill)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    robot_box: float = Field(default=3.0, ge=0)
+    box_goal: float = Field(default=30.0, ge=0)
+    ori: float = Field(default=3.0, ge=0)
+    align_push: float = Field(default=1.0, ge=0)
+    align_pull: float = Field(default=7.0, ge=0)
+    act_pull: float = Field(default=1.8, ge=0)
+    act_pull_range: float = Field(default=0.5, gt=0)
+    dyn_obs: float = Field(default=20.0, ge=0)
+    suction: float = Field(default=2.0, ge=0)
+    goal_yaw: float = 0.0
+
+
+def _eps_norm(v: Array) -> Array:
+    out: Array = np.sqrt(np.einsum("...i,...i->...", v, v) + 1e-12)
+    return out
+
+
+def _common(traj: Trajectory, goal: Array, w: CostWeights) -> tuple[Array, Array]:
+    """(dist + ori cost, cos theta), both (K, T)."""
+    p_r = traj.qpos[..., ROBOT]
+    p_o = traj.qpos[..., BOX]
+    r_o = p_r - p_o
+    g_o = goal - p_o
+    d_ro = _eps_norm(r_o)
+    d_og = _eps_norm(g_o)
+    cos_t = np.einsum("...i,...i->...", r_o, g_o) / (d_ro * d_og)
+    base = w.robot_box * d_ro + w.box_goal * d_og + w.ori * phi_planar(traj.qpos[..., YAW], w.goal_yaw)
+    return base, cos_t
+
+
+def push_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
+    """C_push = C_dist(R,O) + C_dist(O,G) + C_ori(O,G) + C_align_push: (K, T)."""
+    base, cos_t = _common(traj, goal, w)
+    out: Array = base + w.align_push * np.maximum(cos_t, 0.0)
+    return out
+
+
+def pull_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
+    """C_pull = C_dist(R,O) + C_dist(O,G) + C_ori + C_align_pull + C_act_pull + C_suction: (K, T)."""
+    base, cos_t = _common(traj, goal, w)
+    p_r = traj.qpos[..., ROBOT]
+    p_o = traj.qpos[..., BOX]
+    u = traj.ctrl[..., 0:2]
+    o_r = p_o - p_r
+    d = _eps_norm(o_r)
+    toward = np.einsum("...i,...i->...", o_r, u) / (d * _eps_norm(u))
+    near = d < w.act_pull_range
+    act = w.act_pull * np.where(near, np.maximum(toward, 0.0), 0.0)
+    effort = w.suction * traj.ctrl[..., 2]
+    out: Array = base + w.align_pull * np.maximum(-cos_t, 0.0) + act + effort
+    return out
+
+
+def dyn_obstacle_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+    """w exp(-|p_R - p_D,pred(t)|) with p_D,pred(t) = p_D + v_D (t + 1) dt: (K, T)."""
+    if w.dyn_obs == 0 or "dyn_pos" not in env.values:
+        return np.zeros(traj.qpos.shape[:2])
+    T = traj.qpos.shape[1]
+    steps = (np.arange(T, dtype=np.float64) + 1.0) * traj.dt
+    pos = np.asarray(env.values["dyn_pos"], dtype=np.float64)[:2]
+    vel = np.asarray(env.values.get("dyn_vel", np.zeros(2)), dtype=np.float64)[:2]
+    pred = pos + steps[:, None] * vel  # (T, 2)
+    dist = _eps_norm(traj.qpos[..., ROBOT] - pred)
+    out: Array = w.dyn_obs * np.exp(-dist)
+    return out
+
+
+@dataclass(frozen=True)
+class Skill:
+    """A cost function with the control bounds of its skill.
+
+    u_min / u_max bound [vx, vy, suction]: pushing never sucks, pulling always
+    does (the paper simulates a suction force while pulling).
+    """
+
+    cost: CostFn
+    u_min: tuple[float, ...]
+    u_max: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class _SkillCost:
+    kind: str
+    goal: Array
+    weights: CostWeights
+
+    def __call__(self, traj: Trajectory, env: EnvState) -> Array:
+        task = push_cost if self.kind == "push" else pull_cost
+        out: Array = task(traj, self.goal, self.weights) + dyn_obstacle_cost(traj, env, self.weights)
+        return out
+
+
+SKILLS = ("push", "pull")
+
+
+def _goal_of(params: Mapping[str, Any]) -> Array:
+    goal = params.get("goal")
+    if goal is None:
+        raise KeyError("cost params need 'goal': [x, y] in metres")
+    g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+    if g.shape != (2,) or not np.isfinite(g).all():
+        raise ValueError(f"goal must be two finite numbers, got {goal!r}")
+    return g
+
+
+def build_skill(spec: CostSpec, weights: CostWeights, speed_limit: float) -> Skill:
+    """The Skill for ``push(obj, goal)`` or ``pull(obj, goal)``; raises on other names."""
+    if spec.action not in SKILLS:
+        raise KeyError(f"unknown push-pull action {spec.action!r}; known: {', '.join(SKILLS)}")
+    goal = _goal_of(spec.params)
+    suction = 0.0 if spec.action == "push" else 1.0
+    v = speed_limit
+    return Skill(
+        cost=_SkillCost(spec.action, goal, weights),
+        u_min=(-v, -v, suction),
+        u_max=(v, v, suction),
+    )

@@ -1,0 +1,92 @@
+"""The push-pull bundle: world, rollout model, skills, observer and cases together."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from ...services.m3p2i.config import ControllerConfig, SamplerConfig
+from ...services.m3p2i.controller import Alternative
+from ...services.m3p2i.rollout import get_state
+from ..base import Array, CostFn, CostSpec, SensorLayout
+from .config import ArenaConfig
+from .costs import CostWeights, build_skill
+from .model import build_mjcf
+from .observer import GoalObserverConfig, observe_goal
+from .world import PushPullWorld, Start
+
+NAME = "push-pull"
+
+
+class PushPullConfig(BaseModel):
+    """Everything that configures a push-pull run."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    arena: ArenaConfig = ArenaConfig()
+    weights: CostWeights = CostWeights()
+    observer: GoalObserverConfig = GoalObserverConfig()
+    controller: ControllerConfig = ControllerConfig(
+        samples_per_alternative=200,
+        horizon=15,
+        dt=0.05,
+        u_min=[-3.0, -3.0, 0.0],
+        u_max=[3.0, 3.0, 1.0],
+        sampler=SamplerConfig(sigma=[3.0, 3.0, 0.0001]),
+    )
+    control_period: float = 0.04
+
+
+@dataclass
+class BoundSkills:
+    """The controller's alternatives and their costs, by key."""
+
+    alternatives: list[Alternative]
+    costs: dict[str, CostFn]
+
+
+class PushPullScenario:
+    """Builds the models and turns cost specs into the controller's alternatives."""
+
+    name = NAME
+
+    def __init__(self, cfg: PushPullConfig | None = None) -> None:
+        self.cfg = cfg or PushPullConfig()
+        self.rollout_model = mujoco.MjModel.from_xml_string(build_mjcf(self.cfg.arena, "rollout"))
+        self._rdata = mujoco.MjData(self.rollout_model)
+        self.layout = SensorLayout({})
+
+    def world(self, start: Start) -> PushPullWorld:
+        return PushPullWorld(self.cfg.arena, start)
+
+    def rollout_state(self, world: PushPullWorld) -> Array:
+        """The world's state as a rollout-model state vector (nstate,)."""
+        qpos, qvel = world.rollout_qpos_qvel()
+        d = self._rdata
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.time = world.time
+        d.act[:] = 0
+        return get_state(self.rollout_model, d)
+
+    def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
+        alts: list[Alternative] = []
+        costs: dict[str, CostFn] = {}
+        for spec in specs:
+            skill = build_skill(spec, self.cfg.weights, self.cfg.arena.speed_limit)
+            alts.append(Alternative(spec.key, skill.u_min, skill.u_max))
+            costs[spec.key] = skill.cost
+        return BoundSkills(alts, costs)
+
+    def observe(self, world: PushPullWorld) -> dict[str, int]:
+        return observe_goal(world.errors(), self.cfg.observer)
+
+    def specs_for(self, skill: str, goal: Array) -> list[CostSpec]:
+        """Cost specs of a fixed skill choice: push, pull or multi (push and pull)."""
+        g = [round(float(x), 4) for x in np.asarray(goal)[:2]]
+        names = {"push": ["push"], "pull": ["pull"], "multi": ["push", "pull"]}[skill]
+        return [CostSpec(n, {"obj": "box", "goal": g}) for n in names]

@@ -1,0 +1,250 @@
+"""Multi-Modal MPPI (paper Sec. IV-C, Alg. 3), free of physics and transport.
+
+The controller owns the sampling distributions and the update rules; an
+``Evaluator`` (the rollout backend with the scenario's costs, local or on a
+worker pool) turns control samples into step costs.
+
+Per iteration, for N alternatives of K samples each:
+  V_k = clip(mu_i + eps_k), the last sample of each alternative noise-free;
+  S_i(V_k) = sum_t gamma^t C_i(x_{t,k}, v_{t,k})                     (eq. 7)
+  w_i, beta_i from Alg. 2; mu_i = sum_k w_i(V_k) V_k                    (eq. 8-12)
+  w~ over all N K samples; u = (1 - alpha_u) u + alpha_u sum_k w~_k V_k (eq. 13-14)
+then u_0 is the command and u and every mu_i are shifted back one step.
+With N = 1 this is classic MPPI with Halton-spline noise.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from .config import ControllerConfig
+from .sampler import HaltonSplineSampler
+from .temperature import WeightResult, importance_weights
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Alternative:
+    """One plan alternative as the controller sees it.
+
+    key: identity across iterations (its mean and temperature are kept by key);
+    u_min / u_max: optional per-alternative control bounds (nu,), inside the
+    controller's bounds (e.g. the push skill fixes the suction channel to 0).
+    """
+
+    key: str
+    u_min: tuple[float, ...] | None = None
+    u_max: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class Group:
+    """Samples [start, stop) of the batch belong to alternative ``key``."""
+
+    key: str
+    start: int
+    stop: int
+
+
+@dataclass
+class Evaluation:
+    """costs: (M, T) running costs per sample and step (+inf where diverged);
+    rollout_s / cost_s: seconds spent simulating and evaluating costs."""
+
+    costs: Array
+    rollout_s: float = 0.0
+    cost_s: float = 0.0
+
+
+class Evaluator(Protocol):
+    """controls (M, T, nu) and their alternative groups -> step costs (M, T)."""
+
+    def __call__(self, controls: Array, groups: Sequence[Group]) -> Evaluation: ...
+
+
+@dataclass
+class AlternativeReport:
+    """Per-alternative figures of one iteration."""
+
+    key: str
+    weight_share: float
+    best_cost: float
+    eta: float
+    beta: float
+
+
+@dataclass
+class IterationReport:
+    """What one iteration did: shares, costs, temperatures and timings (ms)."""
+
+    alternatives: list[AlternativeReport]
+    eta: float
+    beta: float
+    sampling_ms: float
+    rollout_ms: float
+    cost_ms: float
+    update_ms: float
+    total_ms: float
+    diverged: int
+
+    @property
+    def shares(self) -> dict[str, float]:
+        return {a.key: a.weight_share for a in self.alternatives}
+
+
+@dataclass
+class StepResult:
+    """command: (nu,) control to apply now; plan: (T, nu) the blended mean
+    before the back-shift; report: the iteration's figures."""
+
+    command: Array
+    plan: Array
+    report: IterationReport
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def _shift(seq: Array) -> Array:
+    """Back-shift a (T, nu) sequence by one step, repeating the last entry."""
+    out = np.empty_like(seq)
+    out[:-1] = seq[1:]
+    out[-1] = seq[-1]
+    return out
+
+
+class M3P2I:
+    """The multi-modal MPPI controller; see the module docstring for the method."""
+
+    def __init__(self, cfg: ControllerConfig, seed: int = 0) -> None:
+        self.cfg = cfg
+        self.T = cfg.horizon
+        self.nu = cfg.nu
+        self.u_min = np.asarray(cfg.u_min, dtype=np.float64)
+        self.u_max = np.asarray(cfg.u_max, dtype=np.float64)
+        self.discount = cfg.gamma ** np.arange(self.T, dtype=np.float64)
+        self.sampler = HaltonSplineSampler(cfg.sampler, self.T, self.nu, seed=seed)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all means and temperatures (start of an episode)."""
+        self.u: Array = np.zeros((self.T, self.nu))
+        self.means: dict[str, Array] = {}
+        self.betas: dict[str, float] = {}
+        self.beta_blend = self.cfg.beta_init
+
+    def _bounds(self, alt: Alternative) -> tuple[Array, Array]:
+        lo = self.u_min if alt.u_min is None else np.maximum(self.u_min, alt.u_min)
+        hi = self.u_max if alt.u_max is None else np.minimum(self.u_max, alt.u_max)
+        if lo.shape != (self.nu,) or hi.shape != (self.nu,) or np.any(lo > hi):
+            raise ValueError(f"alternative {alt.key!r}: bounds must be (nu,) with u_min <= u_max")
+        return lo, hi
+
+    def _weights(self, costs: Array, beta: float) -> WeightResult:
+        c = self.cfg
+        return importance_weights(
+            costs,
+            beta,
+            c.eta_bounds,
+            beta_down=c.beta_down,
+            beta_up=c.beta_up,
+            beta_limits=c.beta_limits,
+            max_steps=c.max_temperature_steps,
+        )
+
+    def sample(self, alternatives: Sequence[Alternative]) -> tuple[Array, list[Group]]:
+        """Controls (N K, T, nu) around each alternative's mean, and their groups.
+
+        Alternatives seen for the first time start from the blended mean;
+        alternatives no longer listed are forgotten.
+        """
+        if not alternatives:
+            raise ValueError("at least one alternative is needed")
+        keys = [a.key for a in alternatives]
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"alternative keys must be unique, got {keys}")
+        for key in list(self.means):
+            if key not in keys:
+                del self.means[key]
+                del self.betas[key]
+        K = self.cfg.samples_per_alternative
+        eps = self.sampler.sample(K * len(alternatives))
+        controls = np.empty_like(eps)
+        groups: list[Group] = []
+        for i, alt in enumerate(alternatives):
+            if alt.key not in self.means:
+                self.means[alt.key] = self.u.copy()
+                self.betas[alt.key] = self.cfg.beta_init
+            sl = slice(i * K, (i + 1) * K)
+            lo, hi = self._bounds(alt)
+            block = self.means[alt.key][None] + eps[sl]
+            block[-1] = self.means[alt.key]
+            controls[sl] = np.clip(block, lo, hi)
+            groups.append(Group(alt.key, i * K, (i + 1) * K))
+        return controls, groups
+
+    def update(self, controls: Array, groups: Sequence[Group], step_costs: Array) -> StepResult:
+        """Weights, means and the blended command from the evaluated samples.
+
+        controls: (M, T, nu); step_costs: (M, T). Returns the command u_0 and
+        shifts every mean back one step (warm start).
+        """
+        t0 = time.perf_counter()
+        step_costs = np.where(np.isfinite(step_costs), step_costs, np.inf)
+        total = step_costs @ self.discount
+        reports: list[AlternativeReport] = []
+        for g in groups:
+            res = self._weights(total[g.start : g.stop], self.betas[g.key])
+            self.betas[g.key] = res.beta
+            if res.finite:
+                self.means[g.key] = np.einsum("k,ktu->tu", res.weights, controls[g.start : g.stop])
+            reports.append(AlternativeReport(g.key, 0.0, res.rho, res.eta, res.beta))
+        blend = self._weights(total, self.beta_blend)
+        self.beta_blend = blend.beta
+        if blend.finite:
+            target = np.einsum("k,ktu->tu", blend.weights, controls)
+            a = self.cfg.alpha_u
+            self.u = (1.0 - a) * self.u + a * target
+            for rep, g in zip(reports, groups, strict=True):
+                rep.weight_share = float(blend.weights[g.start : g.stop].sum())
+        plan = np.clip(self.u, self.u_min, self.u_max)
+        command = plan[0].copy()
+        self.u = _shift(plan)
+        for key in self.means:
+            self.means[key] = _shift(self.means[key])
+        update_ms = (time.perf_counter() - t0) * 1e3
+        report = IterationReport(
+            alternatives=reports,
+            eta=blend.eta,
+            beta=blend.beta,
+            sampling_ms=0.0,
+            rollout_ms=0.0,
+            cost_ms=0.0,
+            update_ms=update_ms,
+            total_ms=update_ms,
+            diverged=int((~np.isfinite(total)).sum()),
+        )
+        return StepResult(command=command, plan=plan, report=report)
+
+    def step(self, alternatives: Sequence[Alternative], evaluate: Evaluator) -> StepResult:
+        """One full iteration: sample, evaluate, update; timings in the report."""
+        t0 = time.perf_counter()
+        controls, groups = self.sample(alternatives)
+        t1 = time.perf_counter()
+        ev = evaluate(controls, groups)
+        if ev.costs.shape != controls.shape[:2]:
+            raise ValueError(f"evaluator returned costs {ev.costs.shape}, expected {controls.shape[:2]}")
+        t2 = time.perf_counter()
+        result = self.update(controls, groups, ev.costs)
+        t3 = time.perf_counter()
+        r = result.report
+        r.sampling_ms = (t1 - t0) * 1e3
+        r.rollout_ms = ev.rollout_s * 1e3
+        r.cost_ms = ev.cost_s * 1e3
+        r.total_ms = (t3 - t0) * 1e3
+        return result

@@ -1,0 +1,145 @@
+"""MuJoCo rollout backend: batches of open-loop rollouts on C++ threads.
+
+One persistent ``mujoco.rollout.Rollout`` (its thread pool), one MjData per
+thread and preallocated output buffers are kept for the life of the backend.
+The rollout model is the controller's own (coarser than the world's).
+
+If the rollout model's timestep is finer than the control step ``dt``, each
+control is held for ``substeps = dt / timestep`` physics steps and the state
+is read at the end of each control step.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+from mujoco import rollout as mj_rollout
+
+Array = npt.NDArray[np.float64]
+
+_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def state_slices(model: mujoco.MjModel, spec: int = int(_SPEC)) -> dict[str, slice]:
+    """Where each component (time, qpos, qvel, act, ...) sits in a state vector of ``spec``."""
+    out: dict[str, slice] = {}
+    start = 0
+    for member in mujoco.mjtState.__members__.values():
+        bit = int(member)
+        if bit == 0 or bit & (bit - 1) or not spec & bit:
+            continue
+        size = mujoco.mj_stateSize(model, bit)
+        name = member.name.removeprefix("mjSTATE_").lower()
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+def get_state(model: mujoco.MjModel, data: mujoco.MjData) -> Array:
+    """The full physics state of ``data``: (nstate,)."""
+    state = np.empty(mujoco.mj_stateSize(model, _SPEC))
+    mujoco.mj_getState(model, data, state, _SPEC)
+    return state
+
+
+@dataclass
+class RolloutOutput:
+    """qpos (M, T, nq), qvel (M, T, nv), sensor (M, T, nsensor) after each control
+    step; diverged (M,) True where the simulation blew up (time stopped or NaN)."""
+
+    qpos: Array
+    qvel: Array
+    sensor: Array
+    diverged: npt.NDArray[np.bool_]
+
+
+class RolloutBackend:
+    """Runs (M, T, nu) control batches from one initial state, M <= max_batch."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        horizon: int,
+        dt: float,
+        max_batch: int,
+        nthread: int | None = None,
+    ) -> None:
+        if nthread is None:
+            nthread = os.cpu_count() or 1
+        if nthread < 1:
+            raise ValueError("nthread must be >= 1")
+        ratio = dt / model.opt.timestep
+        self.substeps = int(round(ratio))
+        if self.substeps < 1 or abs(ratio - self.substeps) > 1e-6:
+            raise ValueError(
+                f"control dt {dt} must be a whole multiple of the rollout timestep "
+                f"{model.opt.timestep}"
+            )
+        self.model = model
+        self.horizon = horizon
+        self.dt = dt
+        self.max_batch = max_batch
+        self.nthread = nthread
+        self.nstate = mujoco.mj_stateSize(model, _SPEC)
+        self.slices = state_slices(model)
+        self._datas = [mujoco.MjData(model) for _ in range(nthread)]
+        self._models = [model] * max_batch
+        self._runner = mj_rollout.Rollout(nthread=nthread)
+        nstep = horizon * self.substeps
+        self._nstep = nstep
+        self._state = np.zeros((max_batch, nstep, self.nstate))
+        self._sensor = np.zeros((max_batch, nstep, model.nsensordata))
+        self._ctrl = np.zeros((max_batch, nstep, model.nu))
+        self._init = np.zeros((max_batch, self.nstate))
+
+    def close(self) -> None:
+        """Stop the thread pool."""
+        self._runner.close()
+
+    def __enter__(self) -> RolloutBackend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run(self, state0: Array, controls: Array) -> RolloutOutput:
+        """Roll out ``controls`` (M, T, nu) from ``state0`` (nstate,)."""
+        M, T, nu = controls.shape
+        if T != self.horizon or nu != self.model.nu:
+            raise ValueError(f"controls must be (M, {self.horizon}, {self.model.nu}), got {controls.shape}")
+        if M > self.max_batch:
+            raise ValueError(f"batch {M} exceeds max_batch {self.max_batch}")
+        if state0.shape != (self.nstate,):
+            raise ValueError(f"state0 must be ({self.nstate},), got {state0.shape}")
+        init = self._init[:M]
+        init[:] = state0
+        ctrl = self._ctrl[:M]
+        if self.substeps == 1:
+            ctrl[:] = controls
+        else:
+            ctrl[:] = np.repeat(controls, self.substeps, axis=1)
+        state = self._state[:M]
+        sensor = self._sensor[:M]
+        self._runner.rollout(
+            self._models[:M],
+            self._datas,
+            init,
+            ctrl,
+            state=state,
+            sensordata=sensor,
+            nstep=self._nstep,
+            skip_checks=True,
+        )
+        s = self.substeps
+        st = state[:, s - 1 :: s]
+        times = st[:, :, self.slices["time"].start]
+        expected = state0[self.slices["time"].start] + self.dt * np.arange(1, T + 1)
+        diverged = np.any(np.abs(times - expected) > 0.5 * self.model.opt.timestep, axis=1)
+        qpos = st[:, :, self.slices["qpos"]]
+        qvel = st[:, :, self.slices["qvel"]]
+        diverged |= ~np.isfinite(qpos).all(axis=(1, 2)) | ~np.isfinite(qvel).all(axis=(1, 2))
+        return RolloutOutput(qpos=qpos, qvel=qvel, sensor=sensor[:, s - 1 :: s], diverged=diverged)
