@@ -12,8 +12,9 @@ state layout (same joints, same qpos / qvel order):
   initial state put it during a rollout), cube B held in place by heavy
   damping on its free joint instead of resting on the table (it is the
   target, nothing should move it), cube A with condim 3 (the finger contacts
-  keep torsional friction), elliptic friction cones and few solver
-  iterations.
+  keep torsional friction) and few solver iterations. Pyramidal friction
+  cones in both: with elliptic cones and few iterations the rollout model
+  let a held cube slide out of the fingers.
 
 World frame: table centred at the origin, its top at ``table_top`` (z up),
 the robot base near the table's -x edge facing +x. Units: metres, radians,
@@ -326,7 +327,6 @@ def _set_options(spec: mujoco.MjSpec, cfg: SceneConfig, variant: Variant) -> Non
         opt.iterations = cfg.rollout_iterations
         opt.ls_iterations = cfg.rollout_ls_iterations
         opt.tolerance = 1e-6
-        opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
 
 
 def build_scene_spec(
