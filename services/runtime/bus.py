@@ -341,6 +341,11 @@ class Bus(ABC):
         self._check_open()
         self._put(validate_key_expr(key), encode(msg))
 
+    def put_bytes(self, key: str, payload: bytes) -> None:
+        """Publish pre-encoded bytes on ``key`` (interop and fault-injection tests)."""
+        self._check_open()
+        self._put(validate_key_expr(key), bytes(payload))
+
     def subscribe(
         self,
         key_expr: str,

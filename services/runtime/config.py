@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -193,13 +194,16 @@ def load_settings(
     """Read settings from overrides > ``M3P2I_*`` env > file > defaults.
 
     Args:
-        config_file: JSON5/JSON settings file (else ``M3P2I_CONFIG`` if set).
+        config_file: JSON5/JSON settings file (else ``M3P2I_CONFIG`` or
+            ``M3P2I_CONFIG_FILE`` if set).
         overrides: field values that win over every other source (e.g. CLI flags).
 
     Raises:
         ConfigError: a value is invalid or the file cannot be read.
     """
     values = dict(overrides or {})
+    if config_file is None:
+        config_file = os.environ.get(f"{ENV_PREFIX}CONFIG") or None
     if config_file is not None:
         values.setdefault("config_file", Path(config_file))
     try:
