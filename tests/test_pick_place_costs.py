@@ -1,0 +1,195 @@
+"""Pick-place costs and observers on hand-made states."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from m3p2i_aip.scenarios.base import CostSpec, EnvState, SensorLayout, Trajectory
+from m3p2i_aip.scenarios.pick_place import costs, geometry, observer, scene
+
+DOWN = (0.0, 1.0, 0.0, 0.0)  # 180 deg about x: body z points down
+IDENT = (1.0, 0.0, 0.0, 0.0)
+DIMS = {
+    "ee_pos": 3,
+    "ee_quat": 4,
+    "ee_zaxis": 3,
+    "fingertip_left_pos": 3,
+    "fingertip_right_pos": 3,
+    "cube_a_pos": 3,
+    "cube_a_quat": 4,
+    "cube_b_pos": 3,
+    "cube_b_quat": 4,
+}
+LAYOUT: SensorLayout
+_slices, _adr = {}, 0
+for _n, _d in DIMS.items():
+    _slices[_n] = slice(_adr, _adr + _d)
+    _adr += _d
+LAYOUT = SensorLayout(slices=_slices)
+
+
+def state(
+    ee: tuple[float, float, float] = (0.0, 0.0, 1.2),
+    ee_z: tuple[float, float, float] = (0.0, 0.0, -1.0),
+    gap: float = 0.08,
+    a: tuple[float, float, float] = (0.0, 0.0, 1.025),
+    a_quat: tuple[float, ...] = IDENT,
+    b: tuple[float, float, float] = (0.0, 0.2, 1.025),
+    b_quat: tuple[float, ...] = IDENT,
+) -> dict[str, np.ndarray]:
+    e = np.asarray(ee, float)
+    return {
+        "ee_pos": e,
+        "ee_quat": np.asarray(DOWN),
+        "ee_zaxis": np.asarray(ee_z, float),
+        "fingertip_left_pos": e + [0, gap / 2, 0],
+        "fingertip_right_pos": e - [0, gap / 2, 0],
+        "cube_a_pos": np.asarray(a, float),
+        "cube_a_quat": np.asarray(a_quat, float),
+        "cube_b_pos": np.asarray(b, float),
+        "cube_b_quat": np.asarray(b_quat, float),
+    }
+
+
+def traj(*states: dict[str, np.ndarray]) -> Trajectory:
+    """K = len(states) samples, T = 2 identical steps each."""
+    K, T = len(states), 2
+    sensor = np.zeros((K, T, _adr))
+    for k, s in enumerate(states):
+        for n, v in s.items():
+            sensor[k, :, LAYOUT.slices[n]] = v
+    z = np.zeros((K, T, 1))
+    return Trajectory(qpos=z, qvel=z, ctrl=z, sensor=sensor, layout=LAYOUT, dt=0.01)
+
+
+def no_collision(action: str, **params: object) -> costs.CostFn:
+    return costs.build_cost(CostSpec(action, {**params, "collision": False}))
+
+
+def yaw(a: float) -> tuple[float, ...]:
+    return (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
+
+
+def test_orientation_metric() -> None:
+    assert geometry.symmetric_orientation_error(np.array(IDENT), np.array(IDENT)) == pytest.approx(
+        0
+    )
+    # a quarter turn maps the cube's axes onto each other: no error for a symmetric cube
+    q90 = np.array(yaw(math.pi / 2))
+    assert geometry.symmetric_orientation_error(np.array(IDENT), q90) == pytest.approx(0, abs=1e-12)
+    e = geometry.symmetric_orientation_error(np.array(IDENT), np.array(yaw(0.3)))
+    assert e == pytest.approx(2 - 2 * math.cos(0.3))
+    batch = geometry.symmetric_orientation_error(np.tile(IDENT, (4, 3, 1)), np.array(yaw(0.3)))
+    assert batch.shape == (4, 3)
+
+
+def test_reach_prefers_the_cube_and_the_requested_tilt() -> None:
+    w = costs.CostWeights()
+    near = state(ee=(0.0, 0.0, 1.025 + w.reach_offset))
+    far = state(ee=(0.1, 0.0, 1.2))
+    side = state(ee=(0.0, 0.0, 1.025 + w.reach_offset), ee_z=(1.0, 0.0, 0.0))
+    top = no_collision("reach", grasp="top")(traj(near, far, side), EnvState())
+    assert top.shape == (3, 2)
+    assert top[0, 0] == pytest.approx(0.0, abs=1e-9)
+    assert top[1, 0] == pytest.approx(w.reach * math.hypot(0.1, 1.2 - 1.025 - w.reach_offset))
+    assert top[2, 0] == pytest.approx(w.tilt)
+    side_cost = no_collision("reach", grasp="side")(traj(near, side), EnvState())
+    assert side_cost[1, 0] == pytest.approx(0.0, abs=1e-9)
+    assert side_cost[0, 0] == pytest.approx(w.tilt)
+    mid = no_collision("reach", psi=0.5)(traj(near), EnvState())
+    assert mid[0, 0] == pytest.approx(0.5 * w.tilt)
+
+
+def test_pick_place_and_preplace() -> None:
+    w = costs.CostWeights()
+    at = (0.0, 0.0, 1.025 + w.reach_offset)
+    pick = no_collision("pick")(traj(state(ee=at, gap=0.08), state(ee=at, gap=0.05)), EnvState())
+    assert pick[0, 0] == pytest.approx(w.gripper)
+    assert pick[1, 0] == pytest.approx(w.gripper * 0.05 / 0.08)
+    place = no_collision("place")
+    on_b = (0.0, 0.2, 1.025 + 0.05)
+    c = place(traj(state(a=on_b, gap=0.08), state(a=on_b, gap=0.05)), EnvState())
+    assert c[0, 0] == pytest.approx(0.0, abs=1e-9) and c[1, 0] > c[0, 0]
+    pre = no_collision("prePlace")
+    above = (0.0, 0.2, 1.025 + w.preplace_height)
+    c = pre(
+        traj(
+            state(a=above, gap=0.0),
+            state(a=above, gap=0.0, a_quat=yaw(0.3)),
+            state(a=(0.0, 0.0, 1.025), gap=0.0),
+        ),
+        EnvState(),
+    )
+    assert c[0, 0] == pytest.approx(0.0, abs=1e-9)
+    assert c[1, 0] == pytest.approx(w.preplace_ori * (2 - 2 * math.cos(0.3)))
+    assert c[2, 0] == pytest.approx(w.preplace_dist * math.hypot(0.2, w.preplace_height))
+
+
+def test_collision_cost_follows_the_moving_stick() -> None:
+    w = costs.CostWeights(table=0.0)
+    ee = (0.0, 0.0, 1.3)
+    cost = costs.build_cost(CostSpec("pick"), w)
+    base = no_collision("pick")
+    t = traj(state(ee=ee))
+    assert np.allclose(cost(t, EnvState()), base(t, EnvState()))  # no stick known
+    hit = EnvState(values={"stick_pos": np.array([0.0, 0.0, 1.3]), "stick_vel": np.zeros(3)})
+    away = EnvState(values={"stick_pos": np.array([0.0, 0.5, 1.3]), "stick_vel": np.zeros(3)})
+    coming = EnvState(values={"stick_pos": np.array([0.0, -1.0, 1.3]), "stick_vel": [0, 50.0, 0]})
+    extra_hit = (cost(t, hit) - base(t, EnvState()))[0]
+    # the ee on the stick's axis, the fingertips 0.04 m beside it
+    tips = 2 * math.exp(-(0.04 - w.stick_radius) / w.stick_scale)
+    assert extra_hit[0] == pytest.approx(w.stick * (1 + tips), rel=1e-6)
+    assert (cost(t, away) - base(t, EnvState()))[0, 0] < 0.01
+    # the stick reaches the ee at the second step (1 m at 50 m/s x 0.01 s per step)
+    approach = (cost(t, coming) - base(t, EnvState()))[0]
+    assert approach[0] < approach[1]
+
+
+def test_table_term_grows_near_the_table() -> None:
+    w = costs.CostWeights(stick=0.0)
+    c = costs.collision_cost(traj(state(ee=(0, 0, 1.2)), state(ee=(0, 0, 1.001))), EnvState(), w)
+    assert c[0, 0] < 1e-6 < c[1, 0]
+
+
+def test_build_cost_registry_fails_loudly() -> None:
+    with pytest.raises(KeyError, match="reach, pick, prePlace, place"):
+        costs.build_cost(CostSpec("push"))
+    with pytest.raises(ValueError, match="grasp"):
+        costs.build_cost(CostSpec("reach", {"speed": 1}))
+    with pytest.raises(ValueError, match="top, side"):
+        costs.build_cost(CostSpec("reach", {"grasp": "diagonal"}))
+    for name in costs.ACTIONS:
+        out = costs.build_cost(CostSpec(name))(traj(state(), state(gap=0.0)), EnvState())
+        assert out.shape == (2, 2) and np.isfinite(out).all()
+
+
+def test_weights_follow_the_scene() -> None:
+    cfg = scene.SceneConfig(cube_edge=0.06, table_top=0.8)
+    w = costs.CostWeights.for_scene(cfg, reach=5.0)
+    assert (w.cube_edge, w.table_top, w.reach) == (0.06, 0.8, 5.0)
+
+
+def test_observers() -> None:
+    cfg = observer.ObserverConfig()
+    far = state(ee=(0.0, 0.0, 1.2))
+    assert observer.observe(far, cfg) == {"reach": 1, "hold": 1, "preplace": 1, "placed": 1}
+    grasped = state(ee=(0.0, 0.0, 1.03), gap=0.049)
+    obs = observer.observe(grasped, cfg)
+    assert obs["reach"] == 0 and obs["hold"] == 0
+    assert observer.observe(state(gap=0.0))["hold"] == 1  # closed on nothing
+    above = (0.0, 0.2, 1.025 + cfg.preplace_height)
+    assert observer.observe(state(a=above, gap=0.049))["preplace"] == 0
+    assert observer.observe(state(a=above, gap=0.049, a_quat=yaw(0.3)))["preplace"] == 1
+    assert observer.observe(state(a=above, gap=0.049, a_quat=yaw(math.pi / 2)))["preplace"] == 0
+    on_b = (0.002, 0.2, 1.025 + 0.05)
+    assert observer.observe(state(a=on_b, gap=0.049))["placed"] == 1  # still in the hand
+    assert observer.observe(state(a=on_b, gap=0.08))["placed"] == 0
+    loose = observer.ObserverConfig(placed_requires_release=False)
+    assert observer.observe(state(a=on_b, gap=0.049), loose)["placed"] == 0
+    assert observer.observe(state(a=(0.0, 0.2, 1.14), gap=0.08))["placed"] == 1
+    row = np.zeros(_adr)
+    for n, v in grasped.items():
+        row[LAYOUT.slices[n]] = v
+    assert observer.observe_sensordata(row, LAYOUT) == obs
