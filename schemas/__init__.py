@@ -7,7 +7,15 @@ for where they travel.
 
 from . import keys
 from .codec import DecodeError, decode, encode
-from .keys import RobotKeys, validate_name, worker_key, worker_liveliness
+from .keys import (
+    RobotKeys,
+    liveliness_all,
+    pool_liveliness,
+    pool_workers,
+    validate_name,
+    worker_key,
+    worker_liveliness,
+)
 from .messages import (
     MESSAGE_TYPES,
     Ack,
@@ -59,6 +67,9 @@ __all__ = [
     "decode",
     "encode",
     "keys",
+    "liveliness_all",
+    "pool_liveliness",
+    "pool_workers",
     "validate_name",
     "worker_key",
     "worker_liveliness",

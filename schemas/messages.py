@@ -62,6 +62,12 @@ _Pose = Annotated[npt.NDArray[np.float64], ArraySpec("float64", shape=(None,), m
 #: Named float64 arrays of any shape, e.g. ``{"dyn_obstacle_pos": (3,)}``.
 _NamedArrays = dict[Name, Annotated[npt.NDArray[np.float64], ArraySpec("float64")]]
 
+
+def _empty() -> npt.NDArray[np.float64]:
+    """An empty float64 vector ``(0,)`` (the arrays of an idle controller)."""
+    return np.zeros(0)
+
+
 PlanStatus = Literal["action", "idle_success", "idle_fail"]
 DisturbanceKind = Literal["move_object", "steal", "start_obstacle", "stop_obstacle"]
 
@@ -287,10 +293,10 @@ class ControllerState(Message):
     robot: Name
     episode: int = Field(ge=0)
     alternatives: list[PlanAlternative] = Field(default_factory=list)
-    weight_shares: F64Vector
-    best_costs: F64Vector
-    eta: F64Vector
-    beta: F64Vector
+    weight_shares: F64Vector = Field(default_factory=_empty)
+    best_costs: F64Vector = Field(default_factory=_empty)
+    eta: F64Vector = Field(default_factory=_empty)
+    beta: F64Vector = Field(default_factory=_empty)
     timings_ms: dict[str, float] = Field(default_factory=dict)
     rate_hz: float = Field(default=0.0, ge=0.0)
 

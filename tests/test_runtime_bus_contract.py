@@ -226,10 +226,8 @@ def test_query_reply_errors_and_fan_out(pair: tuple[Bus, Bus]) -> None:
     request = ResetRequest(scenario="push_pull", case="middle-corner", seed=41)
     replies: list[ResetReply] = []
     assert wait_for(
-        lambda: (
-            bool(replies)
-            or bool(replies.extend(b.get(KEYS.bridge_reset, request, ResetReply, timeout=0.5)))
-        )
+        lambda: bool(replies),
+        poke=lambda: replies.extend(b.get(KEYS.bridge_reset, request, ResetReply, timeout=0.5)),
     )
     assert replies[0].episode == 42
     assert b.get_one(KEYS.bridge_reset, request, ResetReply, timeout=1.0).ok

@@ -180,6 +180,9 @@ def test_model_rules() -> None:
     with pytest.raises(ValidationError, match="at least one alternative"):
         Plan(robot="r", episode=0, status="action")
     assert Plan(robot="r", episode=0, status="idle_success").alternatives == []
+    idle = ControllerState(robot="r", episode=0)
+    assert idle.weight_shares.shape == (0,)
+    assert decode(encode(idle), ControllerState) == idle
     with pytest.raises(ValidationError, match="needs a pose"):
         Disturbance(robot="r", kind="move_object", target="box")
     with pytest.raises(ValidationError, match="needs a velocity"):
