@@ -1,2 +1,149 @@
-def main() -> None:
-    print("hi")
+"""The ``m3p2i`` command line.
+
+Bad input (unknown names, impossible positions, invalid config values) ends
+with one line naming the field and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from .errors import UsageError
+
+
+def _parser() -> argparse.ArgumentParser:
+    from ..scenarios.push_pull.cases import CASES
+    from .run import add_run_args
+
+    p = argparse.ArgumentParser(prog="m3p2i", description="Active Inference + Multi-Modal MPPI on MuJoCo")
+    p.add_argument("--log-level", default="WARNING")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run one closed-loop episode in simulated time")
+    add_run_args(run)
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    bsub = bench.add_subparsers(dest="bench", required=True)
+    t1 = bsub.add_parser("table1", help="the paper's Table I (push-pull)")
+    t1.add_argument("--trials", type=int, default=20)
+    t1.add_argument("--delta", type=float, default=0.15)
+    t1.add_argument("--out", type=Path, default=Path("results/table1"))
+    t1.add_argument("--cases", default=",".join(CASES))
+    t1.add_argument("--skills", default="push,pull,multi,aip")
+    t1.add_argument("--timeout", type=float, default=60.0)
+    t1.add_argument("--threads", type=int, default=None)
+    sp = bsub.add_parser("speed", help="controller rate against the physical limit")
+    sp.add_argument("--json", type=Path)
+    sp.add_argument("--iterations", type=int, default=100)
+    sp.add_argument("--threads", type=int, default=None)
+
+    plan = sub.add_parser("plan", help="the AIP's answer to a symbolic observation, as JSON")
+    plan.add_argument("scenario")
+    plan.add_argument("--obs", action="append", default=[], metavar="KEY=VALUE")
+
+    sch = sub.add_parser("schemas", help="wire-contract tools")
+    ssub = sch.add_subparsers(dest="schemas", required=True)
+    ex = ssub.add_parser("export", help="write JSON Schema for every message")
+    ex.add_argument("dir", type=Path)
+    return p
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.bench == "table1":
+        from ..bench.table1 import SKILLS, run_table1
+        from ..scenarios.push_pull.cases import CASES
+
+        if args.trials < 1:
+            raise UsageError("trials", "must be >= 1")
+        if not args.delta > 0:
+            raise UsageError("delta", "must be > 0 metres")
+        cases = tuple(c for c in args.cases.split(",") if c)
+        skills = tuple(s for s in args.skills.split(",") if s)
+        for c in cases:
+            if c not in CASES:
+                raise UsageError("cases", f"unknown case {c!r}; known: {', '.join(CASES)}")
+        for s in skills:
+            if s not in SKILLS:
+                raise UsageError("skills", f"unknown skill {s!r}; known: {', '.join(SKILLS)}")
+        rows = run_table1(
+            args.trials, args.delta, args.out, cases=cases, skills=skills, timeout=args.timeout, nthread=args.threads
+        )
+        print((args.out / "results.md").read_text())
+        return 0 if rows else 1
+    from ..bench.speed import run_speed
+
+    if args.iterations < 1:
+        raise UsageError("iterations", "must be >= 1")
+    doc = run_speed(args.iterations, args.threads)
+    text = json.dumps(doc, indent=2)
+    print(text)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text)
+    return 0
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from ..services.aip import inspect_plan, scenario_names
+
+    if args.scenario not in scenario_names():
+        raise UsageError("scenario", f"unknown scenario {args.scenario!r}; known: {', '.join(scenario_names())}")
+    obs: dict[str, object] = {}
+    for item in args.obs:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError("obs", f"expected KEY=VALUE, got {item!r}")
+        obs[key] = value
+    report = inspect_plan(args.scenario, obs)
+    print(json.dumps(report, indent=2))
+    return 2 if report.get("status") == "rejected" else 0
+
+
+def _cmd_schemas(args: argparse.Namespace) -> int:
+    from ..schemas.export import export_json_schemas
+
+    for path in export_json_schemas(args.dir):
+        print(path)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        if args.command == "run":
+            from .run import cmd_run
+
+            return cmd_run(args)
+        if args.command == "bench":
+            return _cmd_bench(args)
+        if args.command == "plan":
+            return _cmd_plan(args)
+        return _cmd_schemas(args)
+    except UsageError as err:
+        print(f"m3p2i: error: {err}", file=sys.stderr)
+        return 2
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = ".".join(str(x) for x in first["loc"]) or "config"
+        print(f"m3p2i: error: {field}: {first['msg']}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

@@ -47,7 +47,7 @@ class CostWeights(BaseModel):
     act_pull: float = Field(default=1.8, ge=0)
     act_pull_range: float = Field(default=0.5, gt=0)
     dyn_obs: float = Field(default=20.0, ge=0)
-    suction: float = Field(default=2.0, ge=0)
+    suction: float = Field(default=15.0, ge=0)
     goal_yaw: float = 0.0
 
 
