@@ -23,8 +23,12 @@ from ..services.m3p2i.evaluate import LocalEvaluator
 from ..services.m3p2i.rollout import RolloutBackend
 
 STATES: dict[str, Start] = {
-    "free": Start(robot=(-1.5, -1.0), box=(1.0, 1.0), goal=(-3.75, -3.75), dyn_speed=0.0, dyn_pos=(2.5, -2.5)),
-    "contact": Start(robot=(3.35, 0.0), box=(3.75, 0.0), goal=(3.75, 3.75), dyn_speed=0.0, dyn_pos=(-2.5, -2.5)),
+    "free": Start(
+        robot=(-1.5, -1.0), box=(1.0, 1.0), goal=(-3.75, -3.75), dyn_speed=0.0, dyn_pos=(2.5, -2.5)
+    ),
+    "contact": Start(
+        robot=(3.35, 0.0), box=(3.75, 0.0), goal=(3.75, 3.75), dyn_speed=0.0, dyn_pos=(-2.5, -2.5)
+    ),
 }
 
 

@@ -106,7 +106,9 @@ def run_table1(
     rows: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
     trials_log: list[dict[str, Any]] = []
-    with RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, 2 * cc.samples_per_alternative, nthread) as backend:
+    with RolloutBackend(
+        scenario.rollout_model, cc.horizon, cc.dt, 2 * cc.samples_per_alternative, nthread
+    ) as backend:
         for case in cases:
             for skill in skills:
                 results: list[EpisodeResult] = []
@@ -118,18 +120,25 @@ def run_table1(
                     else:
                         source = FixedSkills(scenario.specs_for(skill, np.asarray(start.goal)))
                     t0 = time.perf_counter()
-                    r = run_push_pull(scenario, start, source, seed=i, timeout=timeout, backend=backend)
+                    r = run_push_pull(
+                        scenario, start, source, seed=i, timeout=timeout, backend=backend
+                    )
                     results.append(r)
-                    trials_log.append({"case": case, "skill": skill, "seed": i, **r.to_json(), "config": {}})
+                    trials_log.append(
+                        {"case": case, "skill": skill, "seed": i, **r.to_json(), "config": {}}
+                    )
                     print(
                         f"{case:13s} {skill:5s} trial {i:2d}: {'ok ' if r.success else 'FAIL'} "
                         f"t={r.time:5.2f}s pos={r.pos_error:.3f} ori={r.ori_error:.3f} "
-                        f"coll={r.collisions} hz={r.controller_hz_median:.0f} wall={time.perf_counter() - t0:.1f}s",
+                        f"coll={r.collisions} hz={r.controller_hz_median:.0f} "
+                        f"wall={time.perf_counter() - t0:.1f}s",
                         flush=True,
                     )
                 rows.append(summarize(case, skill, results))
                 (out / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
-    (out / "results.json").write_text(json.dumps({"rows": rows, "delta": delta, "transport": "inprocess"}, indent=2))
+    (out / "results.json").write_text(
+        json.dumps({"rows": rows, "delta": delta, "transport": "inprocess"}, indent=2)
+    )
     (out / "trials.json").write_text(json.dumps(trials_log, indent=1))
     (out / "results.md").write_text(to_markdown(rows, delta, "inprocess"))
     return rows

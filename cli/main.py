@@ -22,7 +22,9 @@ def _parser() -> argparse.ArgumentParser:
     from ..scenarios.push_pull.cases import CASES
     from .run import add_run_args
 
-    p = argparse.ArgumentParser(prog="m3p2i", description="Active Inference + Multi-Modal MPPI on MuJoCo")
+    p = argparse.ArgumentParser(
+        prog="m3p2i", description="Active Inference + Multi-Modal MPPI on MuJoCo"
+    )
     p.add_argument("--log-level", default="WARNING")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -73,7 +75,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             if s not in SKILLS:
                 raise UsageError("skills", f"unknown skill {s!r}; known: {', '.join(SKILLS)}")
         rows = run_table1(
-            args.trials, args.delta, args.out, cases=cases, skills=skills, timeout=args.timeout, nthread=args.threads
+            args.trials,
+            args.delta,
+            args.out,
+            cases=cases,
+            skills=skills,
+            timeout=args.timeout,
+            nthread=args.threads,
         )
         print((args.out / "results.md").read_text())
         return 0 if rows else 1
@@ -94,7 +102,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from ..services.aip import inspect_plan, scenario_names
 
     if args.scenario not in scenario_names():
-        raise UsageError("scenario", f"unknown scenario {args.scenario!r}; known: {', '.join(scenario_names())}")
+        raise UsageError(
+            "scenario", f"unknown scenario {args.scenario!r}; known: {', '.join(scenario_names())}"
+        )
     obs: dict[str, object] = {}
     for item in args.obs:
         key, sep, value = item.partition("=")
@@ -118,7 +128,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     parser = _parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
     try:
         if args.command == "run":
             from .run import cmd_run

@@ -83,11 +83,15 @@ def start_from_args(cfg: PushPullConfig, args: argparse.Namespace) -> Start:
         start = replace(start, **over)
         validate_start(cfg.arena, start)
     except StartError as err:
-        raise UsageError(f"--{err.field}" if err.field != "case" else "case", str(err).split(": ", 1)[1]) from None
+        raise UsageError(
+            f"--{err.field}" if err.field != "case" else "case", str(err).split(": ", 1)[1]
+        ) from None
     return start
 
 
-def make_plan_source(skill: str, scenario: PushPullScenario, start: Start) -> FixedSkills | AipSource:
+def make_plan_source(
+    skill: str, scenario: PushPullScenario, start: Start
+) -> FixedSkills | AipSource:
     if skill not in SKILLS:
         raise UsageError("skill", f"unknown skill {skill!r}; known: {', '.join(SKILLS)}")
     if skill == "aip":
@@ -115,7 +119,8 @@ def episode(args: argparse.Namespace, progress: bool) -> EpisodeResult:
         sh = " ".join(f"{k.split('(')[0]}={v:.2f}" for k, v in shares.items())
         b = world.box_pos()
         print(
-            f"t={t:5.2f}s box=({b[0]:+.2f},{b[1]:+.2f}) dist={world.errors().pos:.3f} m share[{sh}]",
+            f"t={t:5.2f}s box=({b[0]:+.2f},{b[1]:+.2f}) "
+            f"dist={world.errors().pos:.3f} m share[{sh}]",
             flush=True,
         )
 

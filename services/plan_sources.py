@@ -36,7 +36,9 @@ class AipSource:
         g = [round(float(goal[0]), 4), round(float(goal[1]), 4)]
 
         def to_cost(action: str) -> CostBuilder:
-            return lambda params: CostSpec(action, {"obj": str(params.get("obj", "box")), "goal": g})
+            return lambda params: CostSpec(
+                action, {"obj": str(params.get("obj", "box")), "goal": g}
+            )
 
         interface = PlanInterface({"push": to_cost("push"), "pull": to_cost("pull")})
         self.planner = Planner(build_agent("push-pull"), PlannerClock(period), interface)

@@ -44,12 +44,18 @@ def validate_start(cfg: ArenaConfig, start: Start) -> None:
     bh = cfg.box_half
     lim_r = cfg.wall_inner - r + 1e-9
     lim_b = cfg.wall_inner - bh + 1e-9
-    for name, pos, lim in (("robot", start.robot, lim_r), ("box", start.box, lim_b), ("goal", start.goal, lim_b)):
+    for name, pos, lim in (
+        ("robot", start.robot, lim_r),
+        ("box", start.box, lim_b),
+        ("goal", start.goal, lim_b),
+    ):
         p = np.asarray(pos, dtype=np.float64)
         if p.shape != (2,) or not np.isfinite(p).all():
             raise StartError(name, f"need two finite numbers X,Y, got {pos!r}")
         if np.any(np.abs(p) > lim):
-            raise StartError(name, f"({p[0]:g}, {p[1]:g}) is outside the arena (|x|, |y| <= {lim:.3f} m)")
+            raise StartError(
+                name, f"({p[0]:g}, {p[1]:g}) is outside the arena (|x|, |y| <= {lim:.3f} m)"
+            )
     robot = np.asarray(start.robot)
     box = np.asarray(start.box)
     half = np.array([bh, bh])
@@ -65,7 +71,9 @@ def validate_start(cfg: ArenaConfig, start: Start) -> None:
         raise StartError("goal", "overlaps the fixed obstacle (the box could never get there)")
 
 
-def _dyn_obstacle(cfg: ArenaConfig, rng: np.random.Generator, keep_clear: list[np.ndarray]) -> tuple[tuple[float, float], float]:
+def _dyn_obstacle(
+    cfg: ArenaConfig, rng: np.random.Generator, keep_clear: list[np.ndarray]
+) -> tuple[tuple[float, float], float]:
     lim = cfg.wall_inner - cfg.dyn_obstacle_size[0] / 2 - 0.05
     fo = np.asarray(cfg.fixed_obstacle_pos)
     for _ in range(1000):

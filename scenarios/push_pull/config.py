@@ -32,7 +32,9 @@ class ArenaConfig(BaseModel):
         default=0.05, ge=0, description="walls and box-robot contact; the rollout model has none"
     )
     suction_gain: float = Field(default=400.0, ge=0, description="adhesion force at ctrl 1, N")
-    suction_reach: float = Field(default=0.56, gt=0.45, description="centre distance where suction ends, m")
+    suction_reach: float = Field(
+        default=0.56, gt=0.45, description="centre distance where suction ends, m"
+    )
     fixed_obstacle_pos: tuple[float, float] = (2.0, 2.0)
     fixed_obstacle_size: tuple[float, float, float] = (0.3, 0.4, 0.5)
     dyn_obstacle_size: tuple[float, float, float] = (0.4, 0.4, 0.1)

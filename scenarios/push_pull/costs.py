@@ -65,7 +65,9 @@ def _common(traj: Trajectory, goal: Array, w: CostWeights) -> tuple[Array, Array
     d_ro = _eps_norm(r_o)
     d_og = _eps_norm(g_o)
     cos_t = np.einsum("...i,...i->...", r_o, g_o) / (d_ro * d_og)
-    base = w.robot_box * d_ro + w.box_goal * d_og + w.ori * phi_planar(traj.qpos[..., YAW], w.goal_yaw)
+    base = (
+        w.robot_box * d_ro + w.box_goal * d_og + w.ori * phi_planar(traj.qpos[..., YAW], w.goal_yaw)
+    )
     return base, cos_t
 
 
@@ -77,7 +79,10 @@ def push_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
 
 
 def pull_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
-    """C_pull = C_dist(R,O) + C_dist(O,G) + C_ori + C_align_pull + C_act_pull + C_suction: (K, T)."""
+    """C_pull = C_dist(R,O) + C_dist(O,G) + C_ori + C_align_pull + C_act_pull + C_suction.
+
+    Returns (K, T) step costs.
+    """
     base, cos_t = _common(traj, goal, w)
     p_r = traj.qpos[..., ROBOT]
     p_o = traj.qpos[..., BOX]
@@ -127,7 +132,9 @@ class _SkillCost:
 
     def __call__(self, traj: Trajectory, env: EnvState) -> Array:
         task = push_cost if self.kind == "push" else pull_cost
-        out: Array = task(traj, self.goal, self.weights) + dyn_obstacle_cost(traj, env, self.weights)
+        out: Array = task(traj, self.goal, self.weights) + dyn_obstacle_cost(
+            traj, env, self.weights
+        )
         return out
 
 

@@ -51,7 +51,9 @@ def _walls(c: ArenaConfig) -> str:
     return "\n    ".join(parts)
 
 
-def build_mjcf(cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (-3.75, -3.75)) -> str:
+def build_mjcf(
+    cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (-3.75, -3.75)
+) -> str:
     """The MJCF text of one variant; the goal (m) is only a marker site.
 
     Bodies start at the origin: positions are set through qpos (see world.py).
@@ -72,7 +74,6 @@ def build_mjcf(cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (
     lim_box = c.wall_inner - bx
     if variant == "world":
         defaults = ""
-        pair_condim = 3
         walls = _walls(c)
         robot_range = ""
         option = (
@@ -107,7 +108,6 @@ def build_mjcf(cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (
         )
         box_contact = _ROBOT_GROUP
         defaults = 'condim="1"'
-        pair_condim = 1
         walls = ""
         robot_range = f'range="{-lim_robot} {lim_robot}"'
         floor = ""

@@ -69,7 +69,9 @@ class PushPullWorld:
         d.qpos[q : q + 3] = (*start.box, self.cfg.box_size[2] / 2)
         d.qpos[q + 3 : q + 7] = (np.cos(start.box_yaw / 2), 0.0, 0.0, np.sin(start.box_yaw / 2))
         d.mocap_pos[self._dyn_mocap, :2] = start.dyn_pos
-        self.dyn_vel = start.dyn_speed * np.array([np.cos(start.dyn_heading), np.sin(start.dyn_heading)])
+        self.dyn_vel = start.dyn_speed * np.array(
+            [np.cos(start.dyn_heading), np.sin(start.dyn_heading)]
+        )
         self.obstacle_contacts = ContactCounter()
         mujoco.mj_forward(self.model, d)
 
@@ -135,7 +137,11 @@ class PushPullWorld:
         """Goal and dynamic obstacle for the costs."""
         return EnvState(
             time=self.time,
-            values={"goal": self.goal.copy(), "dyn_pos": self.dyn_pos(), "dyn_vel": self.dyn_vel.copy()},
+            values={
+                "goal": self.goal.copy(),
+                "dyn_pos": self.dyn_pos(),
+                "dyn_vel": self.dyn_vel.copy(),
+            },
         )
 
     def rollout_qpos_qvel(self) -> tuple[Array, Array]:
@@ -143,10 +149,14 @@ class PushPullWorld:
         b = self.box_pos()
         v = self._box_vadr
         qpos = np.array([*self.robot_pos(), b[0], b[1], self.box_yaw()])
-        qvel = np.array([*self.data.qvel[0:2], self.data.qvel[v], self.data.qvel[v + 1], self.data.qvel[v + 5]])
+        qvel = np.array(
+            [*self.data.qvel[0:2], self.data.qvel[v], self.data.qvel[v + 1], self.data.qvel[v + 5]]
+        )
         return qpos, qvel
 
     def inside_arena(self) -> bool:
         """True while robot and box are within the walls (nothing tunnelled out)."""
         lim = self.cfg.wall_inner + 0.05
-        return bool(np.all(np.abs(self.robot_pos()) < lim) and np.all(np.abs(self.box_pos()[:2]) < lim))
+        return bool(
+            np.all(np.abs(self.robot_pos()) < lim) and np.all(np.abs(self.box_pos()[:2]) < lim)
+        )

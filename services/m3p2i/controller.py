@@ -238,8 +238,9 @@ class M3P2I:
         t1 = time.perf_counter()
         ev = evaluate(controls, groups)
         if ev.costs.shape != controls.shape[:2]:
-            raise ValueError(f"evaluator returned costs {ev.costs.shape}, expected {controls.shape[:2]}")
-        t2 = time.perf_counter()
+            raise ValueError(
+                f"evaluator returned costs {ev.costs.shape}, expected {controls.shape[:2]}"
+            )
         result = self.update(controls, groups, ev.costs)
         t3 = time.perf_counter()
         r = result.report

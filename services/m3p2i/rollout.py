@@ -110,7 +110,9 @@ class RolloutBackend:
         """Roll out ``controls`` (M, T, nu) from ``state0`` (nstate,)."""
         M, T, nu = controls.shape
         if T != self.horizon or nu != self.model.nu:
-            raise ValueError(f"controls must be (M, {self.horizon}, {self.model.nu}), got {controls.shape}")
+            raise ValueError(
+                f"controls must be (M, {self.horizon}, {self.model.nu}), got {controls.shape}"
+            )
         if M > self.max_batch:
             raise ValueError(f"batch {M} exceeds max_batch {self.max_batch}")
         if state0.shape != (self.nstate,):

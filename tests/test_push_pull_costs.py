@@ -1,0 +1,96 @@
+"""Every push-pull cost and the goal observer on hand-made states."""
+
+import numpy as np
+import pytest
+from m3p2i_aip.scenarios.base import CostSpec, EnvState, SensorLayout, Trajectory
+from m3p2i_aip.scenarios.push_pull.costs import (
+    CostWeights,
+    build_skill,
+    dyn_obstacle_cost,
+    pull_cost,
+    push_cost,
+)
+from m3p2i_aip.scenarios.push_pull.geometry import phi_axes, phi_planar, quat_to_mat, yaw_mat
+from m3p2i_aip.scenarios.push_pull.observer import GoalObserverConfig, goal_errors, observe_goal
+
+GOAL = np.array([2.0, 0.0])
+
+
+def traj(robot, box, yaw=0.0, ctrl=(0.0, 0.0, 0.0)):
+    q = np.array([[[*robot, *box, yaw]]], dtype=float)
+    return Trajectory(
+        q,
+        np.zeros_like(q),
+        np.array([[ctrl]], dtype=float),
+        np.zeros((1, 1, 0)),
+        SensorLayout({}),
+        0.05,
+    )
+
+
+W = CostWeights(ori=0.0, suction=0.0)
+
+
+def test_push_prefers_robot_behind_box():
+    behind = push_cost(traj((-0.4, 0.0), (0.0, 0.0)), GOAL, W)
+    front = push_cost(traj((0.4, 0.0), (0.0, 0.0)), GOAL, W)
+    # both: 3 * 0.4 + 30 * 2; in front cos = 1 adds align_push * 1
+    assert behind[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0)
+    assert front[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0 + 1.0)
+
+
+def test_pull_prefers_robot_between_box_and_goal_and_moving_away():
+    between = pull_cost(traj((0.4, 0.0), (0.0, 0.0), ctrl=(1.0, 0.0, 1.0)), GOAL, W)
+    behind = pull_cost(traj((-0.4, 0.0), (0.0, 0.0), ctrl=(1.0, 0.0, 1.0)), GOAL, W)
+    toward = pull_cost(traj((0.4, 0.0), (0.0, 0.0), ctrl=(-1.0, 0.0, 1.0)), GOAL, W)
+    assert between[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0)
+    assert behind[0, 0] == pytest.approx(
+        3 * 0.4 + 30 * 2.0 + 7.0 + 1.8
+    )  # align 7 h(1) + moving toward
+    assert toward[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0 + 1.8)
+    far = pull_cost(traj((1.0, 0.0), (0.0, 0.0), ctrl=(-1.0, 0.0, 1.0)), GOAL, W)
+    assert far[0, 0] == pytest.approx(3 * 1.0 + 30 * 2.0)  # beyond the act_pull range
+
+
+def test_suction_effort_and_orientation_terms():
+    w = CostWeights(suction=15.0, ori=3.0)
+    base = pull_cost(traj((0.4, 0.0), (0.0, 0.0), yaw=0.0, ctrl=(1, 0, 0)), GOAL, w)
+    on = pull_cost(traj((0.4, 0.0), (0.0, 0.0), yaw=np.pi / 4, ctrl=(1, 0, 1)), GOAL, w)
+    assert on[0, 0] - base[0, 0] == pytest.approx(15.0 + 3.0 * (2 - np.sqrt(2)))
+
+
+def test_phi_metric():
+    assert phi_planar(np.pi / 2) == pytest.approx(0.0)
+    assert phi_planar(np.pi / 4) == pytest.approx(2 - np.sqrt(2))
+    q = np.array([np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)])  # 45 deg about z
+    assert phi_axes(quat_to_mat(q), yaw_mat(0.0)) == pytest.approx(2 - np.sqrt(2))
+    np.testing.assert_allclose(quat_to_mat(q), yaw_mat(np.pi / 4), atol=1e-12)
+
+
+def test_dyn_obstacle_predicts_at_constant_velocity():
+    t = traj((1.0, 0.0), (5.0, 5.0))
+    env = EnvState(values={"dyn_pos": np.array([0.0, 0.0]), "dyn_vel": np.array([20.0, 0.0])})
+    c = dyn_obstacle_cost(t, env, CostWeights(dyn_obs=2.0))
+    assert c[0, 0] == pytest.approx(2.0)  # predicted at (1, 0) after one 0.05 s step
+    assert dyn_obstacle_cost(t, EnvState(), CostWeights())[0, 0] == 0.0
+
+
+def test_skills_bounds_and_unknown_names():
+    push = build_skill(CostSpec("push", {"goal": [1, 2]}), CostWeights(), 3.0)
+    pull = build_skill(CostSpec("pull", {"goal": [1, 2]}), CostWeights(), 3.0)
+    assert push.u_max[2] == 0.0 and pull.u_min[2] == 1.0
+    with pytest.raises(KeyError, match="known: push, pull"):
+        build_skill(CostSpec("fly", {"goal": [0, 0]}), CostWeights(), 3.0)
+    with pytest.raises(KeyError, match="goal"):
+        build_skill(CostSpec("push"), CostWeights(), 3.0)
+
+
+def test_goal_observer():
+    cfg = GoalObserverConfig(delta=0.15)
+    at = goal_errors(np.array([1.9, 0.05, 0.05]), np.array([1, 0, 0, 0.0]), GOAL)
+    assert at.pos == pytest.approx(np.hypot(0.1, 0.05))
+    assert observe_goal(at, cfg) == {"goal": 0}
+    far = goal_errors(np.array([1.7, 0.0, 0.05]), np.array([1, 0, 0, 0.0]), GOAL)
+    assert observe_goal(far, cfg) == {"goal": 1}
+    q = np.array([np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)])
+    assert observe_goal(goal_errors(np.array([2.0, 0.0, 0.05]), q, GOAL), cfg) == {"goal": 1}

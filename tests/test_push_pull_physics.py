@@ -1,0 +1,85 @@
+"""Rollout backend against a plain mj_step loop; world model sanity."""
+
+import mujoco
+import numpy as np
+from m3p2i_aip.scenarios.push_pull.config import ArenaConfig
+from m3p2i_aip.scenarios.push_pull.model import build_mjcf
+from m3p2i_aip.scenarios.push_pull.world import PushPullWorld, Start
+from m3p2i_aip.services.m3p2i.rollout import RolloutBackend, get_state
+
+
+def test_rollout_matches_mj_step():
+    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    d = mujoco.MjData(m)
+    d.qpos[:] = [0.0, 0.0, 0.0, 0.5, 0.1]
+    mujoco.mj_forward(m, d)
+    s0 = get_state(m, d)
+    rng = np.random.default_rng(0)
+    controls = rng.uniform(-3, 3, (6, 15, 3))
+    controls[..., 2] = rng.uniform(0, 1, (6, 15))
+    with RolloutBackend(m, 15, 0.05, 8, nthread=2) as b:
+        out = b.run(s0, controls)
+    for k in range(6):
+        dd = mujoco.MjData(m)
+        mujoco.mj_setState(m, dd, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        for t in range(15):
+            dd.ctrl[:] = controls[k, t]
+            mujoco.mj_step(m, dd)
+            np.testing.assert_allclose(out.qpos[k, t], dd.qpos, atol=1e-10)
+            np.testing.assert_allclose(out.qvel[k, t], dd.qvel, atol=1e-10)
+    assert not out.diverged.any()
+
+
+def test_substeps_match_a_finer_model():
+    cfg = ArenaConfig(rollout_timestep=0.025)
+    m = mujoco.MjModel.from_xml_string(build_mjcf(cfg, "rollout"))
+    d = mujoco.MjData(m)
+    s0 = get_state(m, d)
+    controls = np.full((2, 4, 3), 0.5)
+    with RolloutBackend(m, 4, 0.05, 2, nthread=1) as b:
+        assert b.substeps == 2
+        out = b.run(s0, controls)
+    for t in range(8):
+        d.ctrl[:] = 0.5
+        mujoco.mj_step(m, d)
+        if t % 2 == 1:
+            np.testing.assert_allclose(out.qpos[0, t // 2], d.qpos, atol=1e-10)
+
+
+def test_pushing_hard_never_leaves_the_arena():
+    w = PushPullWorld(ArenaConfig(), Start(robot=(3.0, 0.0), box=(3.5, 0.0), dyn_speed=0.0))
+    for _ in range(100):
+        w.step(np.array([3.0, 0.3, 0.0]), 0.04)
+        assert w.inside_arena()
+    assert abs(w.box_pos()[2] - 0.05) < 0.02  # stays on the floor
+
+
+def test_suction_pulls_and_does_not_push():
+    w = PushPullWorld(ArenaConfig(), Start(robot=(0.0, 0.0), box=(0.0, 0.45), dyn_speed=0.0))
+    w.step(np.array([0.0, 0.0, 0.0]), 0.5)
+    np.testing.assert_allclose(
+        w.box_pos()[:2], [0.0, 0.45], atol=1e-3
+    )  # no repulsion at a distance
+    for _ in range(25):
+        w.step(np.array([0.0, -1.0, 1.0]), 0.04)
+    assert w.box_pos()[1] < -0.4  # followed the robot
+    assert np.linalg.norm(w.box_pos()[:2] - w.robot_pos()) < 0.56
+
+
+def test_obstacle_bounces_and_contacts_are_counted():
+    w = PushPullWorld(
+        ArenaConfig(),
+        Start(
+            robot=(0.0, -1.0),
+            box=(2.5, -2.5),
+            dyn_pos=(0.0, 0.0),
+            dyn_heading=-np.pi / 2,
+            dyn_speed=1.0,
+        ),
+    )
+    for _ in range(25):
+        w.step(np.zeros(3), 0.04)
+    assert w.obstacle_contacts.touched
+    w2 = PushPullWorld(ArenaConfig(), Start(dyn_pos=(3.5, 0.0), dyn_heading=0.0, dyn_speed=1.0))
+    w2.step(np.zeros(3), 1.0)
+    assert w2.dyn_vel[0] < 0 and abs(w2.dyn_pos()[0]) <= 3.75 + 1e-9
