@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from m3p2i_aip.scenarios.base import CostSpec, EnvState, SensorLayout, Trajectory
+from m3p2i_aip.scenarios.push_pull.config import ArenaConfig
 from m3p2i_aip.scenarios.push_pull.costs import (
     CostWeights,
     build_skill,
@@ -57,6 +58,13 @@ def test_suction_effort_and_orientation_terms():
     base = pull_cost(traj((0.4, 0.0), (0.0, 0.0), yaw=0.0, ctrl=(1, 0, 0)), GOAL, w)
     on = pull_cost(traj((0.4, 0.0), (0.0, 0.0), yaw=np.pi / 4, ctrl=(1, 0, 1)), GOAL, w)
     assert on[0, 0] - base[0, 0] == pytest.approx(15.0 + 3.0 * (2 - np.sqrt(2)))
+    # half way out of reach (0.48 m between 0.4 and 0.56) half the effort; none beyond
+    half = pull_cost(traj((0.48, 0.0), (0.0, 0.0), ctrl=(1, 0, 1)), GOAL, w)
+    half0 = pull_cost(traj((0.48, 0.0), (0.0, 0.0), ctrl=(1, 0, 0)), GOAL, w)
+    assert half[0, 0] - half0[0, 0] == pytest.approx(7.5)
+    out = pull_cost(traj((0.7, 0.0), (0.0, 0.0), ctrl=(1, 0, 1)), GOAL, w)
+    out0 = pull_cost(traj((0.7, 0.0), (0.0, 0.0), ctrl=(1, 0, 0)), GOAL, w)
+    assert out[0, 0] == pytest.approx(out0[0, 0])
 
 
 def test_phi_metric():
@@ -76,13 +84,13 @@ def test_dyn_obstacle_predicts_at_constant_velocity():
 
 
 def test_skills_bounds_and_unknown_names():
-    push = build_skill(CostSpec("push", {"goal": [1, 2]}), CostWeights(), 3.0)
-    pull = build_skill(CostSpec("pull", {"goal": [1, 2]}), CostWeights(), 3.0)
+    push = build_skill(CostSpec("push", {"goal": [1, 2]}), CostWeights(), ArenaConfig())
+    pull = build_skill(CostSpec("pull", {"goal": [1, 2]}), CostWeights(), ArenaConfig())
     assert push.u_max[2] == 0.0 and pull.u_min[2] == 1.0
     with pytest.raises(KeyError, match="known: push, pull"):
-        build_skill(CostSpec("fly", {"goal": [0, 0]}), CostWeights(), 3.0)
+        build_skill(CostSpec("fly", {"goal": [0, 0]}), CostWeights(), ArenaConfig())
     with pytest.raises(KeyError, match="goal"):
-        build_skill(CostSpec("push"), CostWeights(), 3.0)
+        build_skill(CostSpec("push"), CostWeights(), ArenaConfig())
 
 
 def test_goal_observer():

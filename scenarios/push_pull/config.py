@@ -31,7 +31,7 @@ class ArenaConfig(BaseModel):
     wall_friction: float = Field(
         default=0.05, ge=0, description="walls and box-robot contact; the rollout model has none"
     )
-    suction_gain: float = Field(default=400.0, ge=0, description="adhesion force at ctrl 1, N")
+    suction_gain: float = Field(default=60.0, ge=0, description="suction force at contact, N")
     suction_reach: float = Field(
         default=0.56, gt=0.45, description="centre distance where suction ends, m"
     )

@@ -8,8 +8,11 @@ box yaw] and ctrl [vx, vy, suction] through ``Trajectory`` and returns
   C_act_pull = w h(cos(p_O - p_R, u)), only within ``act_pull_range`` of the
   box (the reference's gate; the paper's formula has none, and without it a
   robot far from the box could never approach it under the pull cost).
-C_suction = w u_suction is the effort of the suction the pull skill runs (a
-control cost C(x, v) as the paper's eq. 7 allows; ours, not the reference's):
+C_suction = w u_suction s(|p_R - p_O|) is the effort of the suction the pull
+skill runs, s being the fraction of the suction force that acts at that
+distance (1 at contact, 0 beyond the suction's reach): a control cost
+C(x, v) as the paper's eq. 7 allows; ours, not the reference's. Approaching
+the box costs nothing, holding it does:
 when pulling stops making progress, as with the robot wedged between the box
 and a corner goal, it makes pushing the cheaper alternative and the blend
 hands over; while pulling still moves the box it is far smaller than the
@@ -27,6 +30,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..base import Array, CostFn, CostSpec, EnvState, Trajectory
+from .config import ArenaConfig
 from .geometry import phi_planar
 
 ROBOT = slice(0, 2)
@@ -78,7 +82,16 @@ def push_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
     return out
 
 
-def pull_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
+def suction_fraction(dist: Array, touch: float, reach: float) -> Array:
+    """Share of the suction force acting at centre distance ``dist`` (m): 1 at
+    ``touch`` or closer, falling linearly to 0 at ``reach`` (as the actuator)."""
+    out: Array = np.clip((reach - dist) / (reach - touch), 0.0, 1.0)
+    return out
+
+
+def pull_cost(
+    traj: Trajectory, goal: Array, w: CostWeights, touch: float = 0.4, reach: float = 0.56
+) -> Array:
     """C_pull = C_dist(R,O) + C_dist(O,G) + C_ori + C_align_pull + C_act_pull + C_suction.
 
     Returns (K, T) step costs.
@@ -92,7 +105,7 @@ def pull_cost(traj: Trajectory, goal: Array, w: CostWeights) -> Array:
     toward = np.einsum("...i,...i->...", o_r, u) / (d * _eps_norm(u))
     near = d < w.act_pull_range
     act = w.act_pull * np.where(near, np.maximum(toward, 0.0), 0.0)
-    effort = w.suction * traj.ctrl[..., 2]
+    effort = w.suction * traj.ctrl[..., 2] * suction_fraction(d, touch, reach)
     out: Array = base + w.align_pull * np.maximum(-cos_t, 0.0) + act + effort
     return out
 
@@ -129,12 +142,15 @@ class _SkillCost:
     kind: str
     goal: Array
     weights: CostWeights
+    touch: float
+    reach: float
 
     def __call__(self, traj: Trajectory, env: EnvState) -> Array:
-        task = push_cost if self.kind == "push" else pull_cost
-        out: Array = task(traj, self.goal, self.weights) + dyn_obstacle_cost(
-            traj, env, self.weights
-        )
+        if self.kind == "push":
+            task = push_cost(traj, self.goal, self.weights)
+        else:
+            task = pull_cost(traj, self.goal, self.weights, self.touch, self.reach)
+        out: Array = task + dyn_obstacle_cost(traj, env, self.weights)
         return out
 
 
@@ -151,15 +167,19 @@ def _goal_of(params: Mapping[str, Any]) -> Array:
     return g
 
 
-def build_skill(spec: CostSpec, weights: CostWeights, speed_limit: float) -> Skill:
-    """The Skill for ``push(obj, goal)`` or ``pull(obj, goal)``; raises on other names."""
+def build_skill(spec: CostSpec, weights: CostWeights, arena: ArenaConfig) -> Skill:
+    """The Skill for ``push(obj, goal)`` or ``pull(obj, goal)``; raises on other names.
+
+    The arena gives the speed bound and the suction's reach (for its effort).
+    """
     if spec.action not in SKILLS:
         raise KeyError(f"unknown push-pull action {spec.action!r}; known: {', '.join(SKILLS)}")
     goal = _goal_of(spec.params)
     suction = 0.0 if spec.action == "push" else 1.0
-    v = speed_limit
+    v = arena.speed_limit
+    touch = arena.robot_radius + arena.box_half
     return Skill(
-        cost=_SkillCost(spec.action, goal, weights),
+        cost=_SkillCost(spec.action, goal, weights, touch, arena.suction_reach),
         u_min=(-v, -v, suction),
         u_max=(v, v, suction),
     )

@@ -77,7 +77,7 @@ class PushPullScenario:
         alts: list[Alternative] = []
         costs: dict[str, CostFn] = {}
         for spec in specs:
-            skill = build_skill(spec, self.cfg.weights, self.cfg.arena.speed_limit)
+            skill = build_skill(spec, self.cfg.weights, self.cfg.arena)
             alts.append(Alternative(spec.key, skill.u_min, skill.u_max))
             costs[spec.key] = skill.cost
         return BoundSkills(alts, costs)
