@@ -29,6 +29,13 @@ Variant = Literal["world", "rollout"]
 
 _ROBOT_GROUP = 'contype="2" conaffinity="2"'
 _SOLID = 'contype="3" conaffinity="3"'
+# Rollout model: walls (bits 4, 8) touch the robot (bits 2, 4) and the box's
+# corner spheres (bit 8); the box geom itself (bit 2) touches only the robot
+# and the fixed obstacle. A box against a wall then makes two sphere-plane
+# contacts instead of four box-plane ones.
+_R_ROBOT = 'contype="6" conaffinity="6"'
+_R_WALL = 'contype="12" conaffinity="12"'
+_R_CORNER = 'contype="8" conaffinity="8"'
 
 
 def _walls(c: ArenaConfig) -> str:
@@ -51,6 +58,30 @@ def _walls(c: ArenaConfig) -> str:
     return "\n    ".join(parts)
 
 
+def _wall_planes(c: ArenaConfig) -> str:
+    """The rollout model's walls: four half-spaces facing inwards (no tunnelling)."""
+    w = c.wall_inner
+    planes = (
+        ("wall_px", f"{w} 0 0", "0 -1 0 0"),
+        ("wall_nx", f"{-w} 0 0", "0 1 0 0"),
+        ("wall_py", f"0 {w} 0", "1 0 0 0"),
+        ("wall_ny", f"0 {-w} 0", "-1 0 0 0"),
+    )
+    # A plane's normal is its local +z; each is turned about an axis in the floor.
+    axis = {"wall_px": "0 1 0", "wall_nx": "0 1 0", "wall_py": "1 0 0", "wall_ny": "1 0 0"}
+    angle = {
+        "wall_px": -1.5707963,
+        "wall_nx": 1.5707963,
+        "wall_py": 1.5707963,
+        "wall_ny": -1.5707963,
+    }
+    return "\n    ".join(
+        f'<geom name="{n}" type="plane" pos="{p}" size="5 5 0.1" axisangle="{axis[n]} {angle[n]}" '
+        f"{_R_WALL}/>"
+        for n, p, _ in planes
+    )
+
+
 def build_mjcf(
     cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (-3.75, -3.75)
 ) -> str:
@@ -70,10 +101,12 @@ def build_mjcf(
     l_touch = r + bx
     g1 = c.suction_gain / (c.suction_reach - l_touch)
     g0 = -c.suction_gain - g1 * l_touch
-    lim_robot = c.wall_inner - r
-    lim_box = c.wall_inner - bx
+    lim_robot = c.wall_inner - r + 0.05
+    lim_box = c.wall_inner - bx + 0.05
     if variant == "world":
         defaults = ""
+        robot_contact = _ROBOT_GROUP
+        corners = ""
         walls = _walls(c)
         robot_range = ""
         option = (
@@ -108,7 +141,14 @@ def build_mjcf(
         )
         box_contact = _ROBOT_GROUP
         defaults = 'condim="1"'
-        walls = ""
+        robot_contact = _R_ROBOT
+        rs = 0.02
+        corners = "".join(
+            f'<geom name="box_corner{i}" type="sphere" size="{rs}" density="0" '
+            f'pos="{sx * (bx - rs)} {sy * (by - rs)} 0" {_R_CORNER}/>'
+            for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)))
+        )
+        walls = _wall_planes(c)
         robot_range = f'range="{-lim_robot} {lim_robot}"'
         floor = ""
         dyn = ""
@@ -133,13 +173,14 @@ def build_mjcf(
       <joint name="robot_y" type="slide" axis="0 1 0" {robot_range}/>
       <geom name="robot" type="cylinder" size="{r} {c.robot_height / 2}"
             mass="{c.robot_mass}" friction="{c.wall_friction} 0.005 0.0001" priority="1" rgba=".1 .6 .9 1"
-            {_ROBOT_GROUP}/>
+            {robot_contact}/>
       <site name="robot_center" size="0.01"/>
     </body>
     <body name="box" pos="0 0 {bz}">
       {box_joints}
       <geom name="box" type="box" size="{bx} {by} {bz}" mass="{c.box_mass}" rgba=".5 .1 .6 1" {box_contact}/>
       <site name="box_center" size="0.01"/>
+      {corners}
     </body>
     {dyn}
   </worldbody>
