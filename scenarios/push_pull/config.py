@@ -18,7 +18,7 @@ class ArenaConfig(BaseModel):
     half_size: float = Field(default=4.0, gt=1.0)
     wall_inner: float = Field(default=3.95, gt=1.0)
     wall_thickness: float = Field(default=1.0, gt=0.05)
-    wall_height: float = Field(default=0.2, gt=0.05)
+    wall_height: float = Field(default=0.5, gt=0.05)
     robot_radius: float = Field(default=0.2, gt=0.01)
     robot_height: float = Field(default=0.1, gt=0.01)
     robot_mass: float = Field(default=10.0, gt=0)

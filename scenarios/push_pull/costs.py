@@ -46,7 +46,7 @@ class CostWeights(BaseModel):
     robot_box: float = Field(default=3.0, ge=0)
     box_goal: float = Field(default=30.0, ge=0)
     ori: float = Field(default=3.0, ge=0)
-    align_push: float = Field(default=1.0, ge=0)
+    align_push: float = Field(default=5.0, ge=0)
     align_pull: float = Field(default=7.0, ge=0)
     act_pull: float = Field(default=1.8, ge=0)
     act_pull_range: float = Field(default=0.5, gt=0)
