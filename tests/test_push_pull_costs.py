@@ -35,9 +35,9 @@ W = CostWeights(ori=0.0, suction=0.0)
 def test_push_prefers_robot_behind_box():
     behind = push_cost(traj((-0.4, 0.0), (0.0, 0.0)), GOAL, W)
     front = push_cost(traj((0.4, 0.0), (0.0, 0.0)), GOAL, W)
-    # both: 3 * 0.4 + 30 * 2; in front cos = 1 adds align_push * 1
+    # both: 3 * 0.4 + 30 * 2; in front cos = 1 adds align_push (5) * 1
     assert behind[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0)
-    assert front[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0 + 1.0)
+    assert front[0, 0] == pytest.approx(3 * 0.4 + 30 * 2.0 + 5.0)
 
 
 def test_pull_prefers_robot_between_box_and_goal_and_moving_away():
