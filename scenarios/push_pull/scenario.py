@@ -17,7 +17,7 @@ from .config import ArenaConfig
 from .costs import CostWeights, build_skill
 from .model import build_mjcf
 from .observer import GoalObserverConfig, observe_goal
-from .world import PushPullWorld, Start
+from .world import PushPullWorld, Start, world_to_rollout
 
 NAME = "push-pull"
 
@@ -65,11 +65,15 @@ class PushPullScenario:
 
     def rollout_state(self, world: PushPullWorld) -> Array:
         """The world's state as a rollout-model state vector (nstate,)."""
-        qpos, qvel = world.rollout_qpos_qvel()
+        return self.rollout_state_from(world.data.qpos, world.data.qvel, world.time)
+
+    def rollout_state_from(self, qpos: Array, qvel: Array, time: float) -> Array:
+        """A world state (qpos (9,), qvel (8,), sim time s) as a rollout state (nstate,)."""
+        qpos, qvel = world_to_rollout(qpos, qvel)
         d = self._rdata
         d.qpos[:] = qpos
         d.qvel[:] = qvel
-        d.time = world.time
+        d.time = time
         d.act[:] = 0
         return get_state(self.rollout_model, d)
 

@@ -18,6 +18,26 @@ from .model import build_mjcf
 from .observer import GoalErrors, goal_errors
 
 
+def world_to_rollout(qpos: Array, qvel: Array) -> tuple[Array, Array]:
+    """World qpos (9,) / qvel (8,) -> rollout qpos (5,) [rx, ry, bx, by, yaw] and qvel (5,).
+
+    World layout: robot x, y; box free joint (x y z, quat w x y z) and its
+    velocity (linear world frame, angular body frame). Works on any source of
+    a world state (the local world, or a State message from a bridge).
+    """
+    qpos = np.asarray(qpos, dtype=np.float64)
+    qvel = np.asarray(qvel, dtype=np.float64)
+    if qpos.shape != (9,) or qvel.shape != (8,):
+        raise ValueError(
+            f"push-pull world state must be qpos (9,), qvel (8,); got {qpos.shape}, {qvel.shape}"
+        )
+    w, x, y, z = qpos[5:9]
+    yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    rq = np.array([qpos[0], qpos[1], qpos[2], qpos[3], yaw])
+    rv = np.array([qvel[0], qvel[1], qvel[2], qvel[3], qvel[7]])
+    return rq, rv
+
+
 @dataclass(frozen=True)
 class Start:
     """Start of an episode: positions (x, y) in metres, yaw and heading in radians,
@@ -146,13 +166,7 @@ class PushPullWorld:
 
     def rollout_qpos_qvel(self) -> tuple[Array, Array]:
         """The rollout model's qpos [rx, ry, bx, by, yaw] and qvel [vrx, vry, vbx, vby, wz]."""
-        b = self.box_pos()
-        v = self._box_vadr
-        qpos = np.array([*self.robot_pos(), b[0], b[1], self.box_yaw()])
-        qvel = np.array(
-            [*self.data.qvel[0:2], self.data.qvel[v], self.data.qvel[v + 1], self.data.qvel[v + 5]]
-        )
-        return qpos, qvel
+        return world_to_rollout(self.data.qpos, self.data.qvel)
 
     def inside_arena(self) -> bool:
         """True while robot and box are within the walls (nothing tunnelled out)."""
