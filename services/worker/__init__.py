@@ -1,0 +1,1 @@
+"""services/worker: the stateless rollout worker of the pool."""

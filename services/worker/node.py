@@ -1,0 +1,308 @@
+"""The rollout worker: a stateless service that answers ``RolloutRequest`` queries.
+
+A worker declares the queryable ``m3p2i/pool/<pool>/worker/<id>`` and then its
+liveliness token ``@m3p2i/pool/<pool>/worker/<id>`` (so a pool never queries a
+worker before it can answer). Per request it builds -- or takes from its cache,
+keyed by the scenario spec -- the scenario bundle and a rollout backend, rolls
+out the received controls ``(M, T, nu)`` from the received initial state,
+scores each group with the cost its ``cost`` / ``cost_params`` name (through
+``scenario.skills``) and replies ``RolloutResult`` with the ``(M, T)`` step
+costs (+inf clipped to :data:`~m3p2i_aip.services.m3p2i.pool.WIRE_INF`) and the
+compute time.
+
+The bus runs the handler on the queryable's own worker thread, never on the
+Zenoh callback thread, and answers every failure with an error reply: a payload
+the codec refuses (random bytes, wrong types or version, NaN, oversize arrays)
+is counted by the bus, a request that decodes but does not fit (unknown
+scenario or cost, wrong shapes, gaps between groups, too many samples) is
+counted here; an expired deadline is counted as ``expired`` and not computed.
+The worker keeps serving in every case.
+
+Run one with ``python -m m3p2i_aip.services.worker.node --connect tcp/127.0.0.1:7447
+--pool default --id w1 --threads 1`` (or ``m3p2i serve worker``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+from pydantic import ValidationError
+
+from ...scenarios.base import CostSpec, EnvState
+from ...scenarios.registry import UnknownScenario, get_scenario
+from ...schemas.keys import validate_name, worker_key, worker_liveliness
+from ...schemas.messages import RolloutRequest, RolloutResult
+from ..m3p2i.controller import Group
+from ..m3p2i.evaluate import LocalEvaluator
+from ..m3p2i.pool import costs_to_wire
+from ..m3p2i.rollout import RolloutBackend
+from ..runtime.bus import Bus, Subscription, Token
+from ..runtime.service import Service
+
+__all__ = ["RequestRejectedError", "WorkerNode", "build_scenario", "main"]
+
+_log = logging.getLogger("m3p2i.worker")
+
+
+class RequestRejectedError(ValueError):
+    """A decoded request that the worker cannot serve; the message says why."""
+
+
+def build_scenario(spec: dict[str, Any]) -> Any:
+    """A scenario bundle from its spec ``{"name": str, "config": {...} or absent}``.
+
+    The config, if non-empty, is validated by the scenario's own config model
+    (e.g. ``PushPullConfig``). Raises :class:`RequestRejectedError` on any problem.
+    """
+    unknown = set(spec) - {"name", "config"}
+    if unknown:
+        raise RequestRejectedError(f"scenario spec: unknown keys {sorted(unknown)}")
+    name = spec.get("name")
+    if not isinstance(name, str):
+        raise RequestRejectedError("scenario spec: 'name' must be a string")
+    config = spec.get("config") or {}
+    if not isinstance(config, dict):
+        raise RequestRejectedError("scenario spec: 'config' must be an object")
+    try:
+        scenario = get_scenario(name)
+    except UnknownScenario as exc:
+        raise RequestRejectedError(f"scenario spec: {exc}") from None
+    if config:
+        try:
+            cfg = type(scenario.cfg).model_validate(config)
+        except ValidationError as exc:
+            raise RequestRejectedError(f"scenario spec: invalid config: {exc}") from None
+        scenario = type(scenario)(cfg)
+    return scenario
+
+
+@dataclass
+class _Entry:
+    scenario: Any
+    backend: RolloutBackend | None = None
+
+    def backend_for(self, batch: int, threads: int) -> RolloutBackend:
+        """A backend whose buffers hold ``batch`` samples (grown by powers of two)."""
+        if self.backend is None or self.backend.max_batch < batch:
+            if self.backend is not None:
+                self.backend.close()
+            size = 1 << max(batch - 1, 0).bit_length()
+            ccfg = self.scenario.cfg.controller
+            self.backend = RolloutBackend(
+                self.scenario.rollout_model, ccfg.horizon, ccfg.dt, size, threads
+            )
+        return self.backend
+
+    def close(self) -> None:
+        if self.backend is not None:
+            self.backend.close()
+            self.backend = None
+
+
+class WorkerNode(Service):
+    """A rollout worker of pool ``pool`` with id ``worker_id``.
+
+    Args:
+        bus: the bus to serve on.
+        robot: robot namespace of the service's own health and liveliness keys.
+        service_id: service instance id; also the worker id unless ``worker_id`` is given.
+        pool: pool name.
+        worker_id: worker id in the pool.
+        threads: rollout threads (1 for a worker process next to others).
+        max_samples: largest M accepted in one request.
+        max_cached: scenario specs kept built (least recently used dropped).
+        health_period, owns_bus: see :class:`~m3p2i_aip.services.runtime.Service`.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        *,
+        robot: str = "robot0",
+        service_id: str = "0",
+        pool: str = "default",
+        worker_id: str | None = None,
+        threads: int = 1,
+        max_samples: int = 4096,
+        max_cached: int = 4,
+        health_period: float = 1.0,
+        owns_bus: bool = False,
+    ) -> None:
+        super().__init__(
+            bus,
+            "worker",
+            robot=robot,
+            service_id=service_id,
+            health_period=health_period,
+            owns_bus=owns_bus,
+        )
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        if max_samples < 1:
+            raise ValueError(f"max_samples must be >= 1, got {max_samples}")
+        if max_cached < 1:
+            raise ValueError(f"max_cached must be >= 1, got {max_cached}")
+        self.pool = validate_name(pool, "pool")
+        self.worker_id = validate_name(worker_id or service_id, "worker id")
+        self.threads = threads
+        self.max_samples = max_samples
+        self.max_cached = max_cached
+        self.key = worker_key(self.pool, self.worker_id)
+        self._cache: OrderedDict[str, _Entry] = OrderedDict()
+        self._lock = threading.Lock()
+        self._queryable: Subscription | None = None
+        self._pool_token: Token | None = None
+        self.served = 0
+        self.invalid = 0
+        self.expired = 0
+        self.compute_ms_total = 0.0
+
+    # -- lifecycle ------------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare the rollout queryable, then the pool liveliness token."""
+        self._queryable = self.bus.queryable(
+            self.key, RolloutRequest, RolloutResult, self.handle, queue_size=8
+        )
+        self._pool_token = self.bus.declare_token(worker_liveliness(self.pool, self.worker_id))
+        self.log.info("serving %s with %d thread(s)", self.key, self.threads)
+
+    def teardown(self) -> None:
+        """Withdraw the token first (no new queries), then the queryable and backends."""
+        if self._pool_token is not None:
+            self._pool_token.close()
+        if self._queryable is not None:
+            self._queryable.close()
+        with self._lock:
+            for entry in self._cache.values():
+                entry.close()
+            self._cache.clear()
+
+    # -- counters -------------------------------------------------------------------
+    @property
+    def rejected(self) -> int:
+        """Requests refused: payloads the codec rejected plus decoded but invalid ones."""
+        return self.bus.stats.get(self.key).rejected + self.invalid
+
+    def counters(self) -> dict[str, int]:
+        """``served``, ``rejected`` (codec + invalid), ``invalid``, ``expired``."""
+        return {
+            "served": self.served,
+            "rejected": self.rejected,
+            "invalid": self.invalid,
+            "expired": self.expired,
+        }
+
+    # -- serving --------------------------------------------------------------------
+    def _entry(self, spec: dict[str, Any]) -> _Entry:
+        key = json.dumps(spec, sort_keys=True, separators=(",", ":"))
+        with self._lock:
+            entry = self._cache.get(key)
+            if entry is not None:
+                self._cache.move_to_end(key)
+                return entry
+        entry = _Entry(build_scenario(spec))
+        with self._lock:
+            self._cache[key] = entry
+            while len(self._cache) > self.max_cached:
+                _, old = self._cache.popitem(last=False)
+                old.close()
+        self.log.info("built scenario %s (%d cached)", spec.get("name"), len(self._cache))
+        return entry
+
+    def _validate(self, req: RolloutRequest, entry: _Entry) -> None:
+        scenario = entry.scenario
+        ccfg = scenario.cfg.controller
+        model = scenario.rollout_model
+        M, T, nu = req.controls.shape
+        if M < 1 or M > self.max_samples:
+            raise RequestRejectedError(f"controls: M={M} must be in [1, {self.max_samples}]")
+        if T != ccfg.horizon or nu != model.nu:
+            raise RequestRejectedError(
+                f"controls: shape {req.controls.shape} must be (M, {ccfg.horizon}, {model.nu})"
+            )
+        if not np.isfinite(req.controls).all():
+            raise RequestRejectedError("controls: must be finite")
+        nstate = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        if req.initial_state.shape != (nstate,):
+            raise RequestRejectedError(
+                f"initial_state: shape {req.initial_state.shape} must be ({nstate},)"
+            )
+        covered = sum(g.stop - g.start for g in req.groups)
+        if covered != M:
+            raise RequestRejectedError(f"groups cover {covered} of the M={M} samples")
+
+    def handle(self, req: RolloutRequest) -> RolloutResult:
+        """Roll out and score one request -> ``RolloutResult`` (costs (M, T))."""
+        t0 = time.perf_counter()
+        if time.time() > req.deadline:
+            self.expired += 1
+            raise RequestRejectedError(f"request {req.request_id}: deadline already passed")
+        try:
+            entry = self._entry(req.scenario)
+            self._validate(req, entry)
+            specs = [CostSpec(g.cost, dict(g.cost_params)) for g in req.groups]
+            try:
+                bound = entry.scenario.skills(specs)
+            except (KeyError, ValueError, TypeError) as exc:
+                raise RequestRejectedError(f"groups: {exc}") from None
+        except RequestRejectedError as exc:
+            self.invalid += 1
+            if self.invalid in (1, 10, 100) or self.invalid % 1000 == 0:
+                self.log.warning("rejected request (%d so far): %s", self.invalid, exc)
+            raise
+        groups = [
+            Group(alt.key, g.start, g.stop)
+            for alt, g in zip(bound.alternatives, req.groups, strict=True)
+        ]
+        controls = np.ascontiguousarray(req.controls, dtype=np.float64)
+        backend = entry.backend_for(controls.shape[0], self.threads)
+        env = EnvState(time=req.env_time, values=dict(req.env))
+        ev = LocalEvaluator(backend, entry.scenario.layout, req.initial_state, env, bound.costs)(
+            controls, groups
+        )
+        compute_ms = (time.perf_counter() - t0) * 1e3
+        self.served += 1
+        self.compute_ms_total += compute_ms
+        return RolloutResult(
+            request_id=req.request_id,
+            worker_id=self.worker_id,
+            sim_time=req.sim_time,
+            costs=costs_to_wire(ev.costs),
+            compute_ms=compute_ms,
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one worker process until SIGINT/SIGTERM (bus flags plus worker options)."""
+    from ..controller_nodes import NODE_FACTORIES, add_arguments
+    from ..runtime.config import add_bus_arguments, settings_from_args
+    from ..runtime.connect import open_bus
+    from ..runtime.service import configure_logging
+
+    parser = add_bus_arguments(argparse.ArgumentParser(description="m3p2i rollout worker"))
+    add_arguments("worker", parser)
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level)
+    settings = settings_from_args(args)
+    bus = open_bus(settings)
+    try:
+        node = NODE_FACTORIES["worker"](bus, settings, args)
+    except Exception:
+        bus.close()
+        raise
+    return node.run_forever()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
