@@ -1,0 +1,284 @@
+"""The AIP node: Observation -> Plan with the Active Inference planner core.
+
+Keys (robot namespace ``m3p2i/<robot>/``):
+
+- subscribes :class:`Observation` on ``observation`` and :class:`State` on
+  ``state`` (latest only; only its ``extras["goal"]`` (2,) m is used);
+- publishes :class:`Plan` on ``plan`` every time the planner ran (1 Hz of sim
+  time, and at once when the observation changes; see :class:`PlannerClock`);
+- answers ``planner/state`` (:class:`InfoRequest` -> :class:`PlannerState`).
+
+The goal: the push-pull actions ``push(obj, goal)`` / ``pull(obj, goal)`` need
+the goal position. The node takes it from the newest State of the
+observation's episode. An observation that arrives before any State of its
+episode is kept (the newest one only) and planned as soon as that State
+comes; a goal that changes within an episode forces a new plan at once.
+
+A new episode in an observation resets the agent's beliefs and the clock.
+Observations of another robot, or with unknown factors or out-of-range values,
+are counted as rejected on the observation key and leave the beliefs as they were.
+
+Plan alternatives: ``PlanAlternative(action, params={"obj": "box", "goal":
+[x, y]}, cost=action)``, best first.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ...scenarios.base import CostSpec
+from ...schemas.messages import (
+    InfoRequest,
+    Observation,
+    Plan,
+    PlanStatus,
+    PlanAlternative,
+    PlannerState,
+    State,
+)
+from ...schemas.messages import ParamValue as WireParam
+from ..runtime.bus import Bus, Publisher
+from ..runtime.service import Service
+from .clock import PlannerClock
+from .errors import ObservationError
+from .interface import CostBuilder, PlanInterface
+from .observation import validate_observation
+from .planner import Planner
+from .scenarios import build_agent
+from .selection import Plan as CorePlan
+from .templates import ParamValue
+
+__all__ = ["PLAN_INTERFACES", "AipConfig", "AipNode", "push_pull_interface"]
+
+GoalFn = Callable[[], list[float]]
+
+
+class AipConfig(BaseModel):
+    """Options of the AIP node.
+
+    Attributes:
+        scenario: scenario name (a key of :data:`PLAN_INTERFACES`).
+        planner_period: planner period in sim time, s (the paper: 1 Hz).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    scenario: str = "push-pull"
+    planner_period: float = Field(default=1.0, gt=0.0, le=3600.0)
+
+
+def push_pull_interface(goal: GoalFn) -> PlanInterface:
+    """push/pull -> CostSpec(action, {"obj": <obj>, "goal": [x, y]}) with the current goal (m)."""
+
+    def builder(action: str) -> CostBuilder:
+        def build(params: Mapping[str, ParamValue]) -> CostSpec:
+            return CostSpec(action, {"obj": str(params.get("obj", "box")), "goal": goal()})
+
+        return build
+
+    return PlanInterface({"push": builder("push"), "pull": builder("pull")})
+
+
+#: Scenario name -> plan interface factory (given the goal getter).
+PLAN_INTERFACES: dict[str, Callable[[GoalFn], PlanInterface]] = {
+    "push-pull": push_pull_interface,
+}
+
+
+def _alternative(spec: CostSpec) -> PlanAlternative:
+    params: dict[str, WireParam] = {}
+    for key, value in spec.params.items():
+        params[key] = [float(v) for v in value] if isinstance(value, list | tuple) else value
+    return PlanAlternative(action=spec.action, params=params, cost=spec.action)
+
+
+class AipNode(Service):
+    """Runs the planner on Observations and publishes Plans.
+
+    Args:
+        bus: the bus.
+        config: scenario and planner period.
+        robot: robot namespace.
+        service_id: instance id.
+        health_period: seconds between Health messages.
+        owns_bus: close the bus on shutdown.
+
+    Attributes:
+        planned: planner runs (= Plans published).
+        last_plan: the latest Plan published (or None).
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        config: AipConfig | None = None,
+        *,
+        robot: str,
+        service_id: str = "0",
+        health_period: float = 1.0,
+        owns_bus: bool = False,
+    ) -> None:
+        super().__init__(
+            bus, "aip", robot=robot, service_id=service_id, health_period=health_period,
+            owns_bus=owns_bus,
+        )  # fmt: skip
+        self.config = config or AipConfig()
+        try:
+            make_interface = PLAN_INTERFACES[self.config.scenario]
+        except KeyError:
+            known = ", ".join(sorted(PLAN_INTERFACES))
+            raise ValueError(
+                f"no plan interface for scenario {self.config.scenario!r}; known: {known}"
+            ) from None
+        self._lock = threading.RLock()
+        self.planner = Planner(
+            build_agent(self.config.scenario),
+            PlannerClock(self.config.planner_period),
+            make_interface(self._goal_list),
+        )
+        self._episode: int | None = None
+        self._goals: dict[int, np.ndarray] = {}
+        self._pending: Observation | None = None
+        self._pub: Publisher[Plan] | None = None
+        self._alternatives: list[PlanAlternative] = []
+        self._status: PlanStatus = "idle_fail"
+        self._step_ms = 0.0
+        self._plan_sim_time = 0.0
+        self.planned = 0
+        self.last_plan: Plan | None = None
+
+    def setup(self) -> None:
+        """Declare the Plan publisher, the subscriptions and the planner/state queryable."""
+        self._pub = self.bus.publisher(self.keys.plan, Plan)
+        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
+        self.bus.queryable(self.keys.planner_state, InfoRequest, PlannerState, self._on_info)
+
+    # -- goal -----------------------------------------------------------------------
+    def _goal_list(self) -> list[float]:
+        assert self._episode is not None
+        goal = self._goals[self._episode]
+        return [round(float(goal[0]), 4), round(float(goal[1]), 4)]
+
+    def _on_state(self, state: State) -> None:
+        if state.robot != self.keys.robot:
+            self.bus.stats.add(self.keys.state, "rejected")
+            return
+        goal = state.extras.get("goal")
+        if goal is None or goal.shape not in ((2,), (3,)):
+            self.bus.stats.add(self.keys.state, "rejected")
+            self.log.warning("state without a (2,) extras['goal']: ignored")
+            return
+        with self._lock:
+            old = self._goals.get(state.episode)
+            self._goals[state.episode] = np.array(goal[:2], dtype=np.float64)
+            for episode in [e for e in self._goals if e < state.episode - 1]:
+                del self._goals[episode]
+            if old is not None and not np.array_equal(old, goal[:2]):
+                self.log.info(
+                    "goal changed to %s in episode %d: replanning", goal[:2], state.episode
+                )
+                self.planner.clock.reset()
+            pending = self._pending
+            if pending is not None and pending.episode == state.episode:
+                self._pending = None
+                self._plan(pending)
+
+    # -- planning -------------------------------------------------------------------
+    def _reject(self, reason: str) -> None:
+        n = self.bus.stats.add(self.keys.observation, "rejected")
+        if n in (1, 10, 100) or n % 1000 == 0:
+            self.log.warning("rejected an observation (%d so far): %s", n, reason)
+
+    def _on_observation(self, obs: Observation) -> None:
+        if obs.robot != self.keys.robot:
+            self._reject(f"observation of robot {obs.robot!r}")
+            return
+        try:
+            validate_observation(self.planner.agent.spec, obs.values)
+        except ObservationError as exc:
+            self._reject(str(exc))
+            return
+        with self._lock:
+            if obs.episode not in self._goals:
+                self._pending = obs
+                return
+            self._plan(obs)
+
+    def _plan(self, obs: Observation) -> None:
+        """Run the planner on ``obs`` if due and publish the Plan (lock held)."""
+        if obs.episode != self._episode:
+            if self._episode is not None:
+                self.log.info("episode %d: beliefs reset", obs.episode)
+            self._episode = obs.episode
+            self.planner.agent.reset()
+            self.planner.clock.reset()
+        t0 = time.perf_counter()
+        plan = self.planner.step(obs.sim_time, obs.values)
+        if plan is None:
+            return
+        alternatives = [_alternative(spec) for spec in self.planner.costs(plan)]
+        self._step_ms = (time.perf_counter() - t0) * 1e3
+        assert self._pub is not None
+        msg = Plan(
+            seq=self._pub.next_seq(),
+            sim_time=obs.sim_time,
+            robot=self.keys.robot,
+            episode=obs.episode,
+            status=plan.status,
+            alternatives=alternatives,
+        )
+        self._pub.put(msg)
+        self.planned += 1
+        if self.last_plan is None or (
+            self.last_plan.status,
+            [a.action for a in self.last_plan.alternatives],
+        ) != (msg.status, [a.action for a in alternatives]):
+            self.log.info(
+                "episode %d t=%.2f s: %s %s",
+                msg.episode,
+                msg.sim_time,
+                msg.status,
+                [a.action for a in alternatives],
+            )
+        self.last_plan = msg
+        self._alternatives = alternatives
+        self._status = plan.status
+        self._plan_sim_time = obs.sim_time
+
+    # -- inspection -----------------------------------------------------------------
+    @staticmethod
+    def free_energies(plan: CorePlan | None) -> dict[str, float]:
+        """``{"<factor>=<goal value>/<policy>": F + G}`` (nats) of the first selection of ``plan``.
+
+        These are the free energies the policy posterior ``softmax(E - F - G)``
+        of each backchaining step was computed from (first occurrence wins).
+        """
+        out: dict[str, float] = {}
+        if plan is None or not plan.selections:
+            return out
+        for step in plan.selections[0].steps:
+            ev = step.evaluation
+            for i, policy in enumerate(ev.policies):
+                key = f"{step.goal.factor}={step.goal.value}/{policy}"
+                out.setdefault(key, float(ev.F[i] + ev.G[i]))
+        return out
+
+    def _on_info(self, request: InfoRequest) -> PlannerState:
+        with self._lock:
+            agent = self.planner.agent
+            return PlannerState(
+                sim_time=self._plan_sim_time,
+                robot=self.keys.robot,
+                episode=self._episode or 0,
+                beliefs={name: agent.belief(name) for name in agent.models},
+                free_energies=self.free_energies(self.planner.last_plan),
+                status=self._status,
+                alternatives=list(self._alternatives),
+                step_ms=self._step_ms,
+            )

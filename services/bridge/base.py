@@ -1,0 +1,116 @@
+"""The hardware bridge interface: what a robot (real or simulated) offers the bridge node.
+
+A :class:`RobotBridge` owns one robot's world and knows nothing about the bus.
+The bridge node (:mod:`.node`) reads its state, forwards commands and
+disturbances to it, and lets time pass on it (a simulator steps, hardware
+waits). Implementations must be safe to call from one thread at a time; the
+node serialises every call with its own lock.
+
+Units: metres, radians, seconds; ``ctrl`` in the robot's actuator units
+(m/s for the push-pull robot's velocity actuators, suction in [0, 1]).
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+
+import numpy as np
+import numpy.typing as npt
+
+from ...schemas.messages import Disturbance, ResetRequest
+
+__all__ = ["BridgeError", "RobotBridge", "RobotReading"]
+
+Array = npt.NDArray[np.float64]
+#: ``(qpos (nq,), qvel (nv,), extras {name: array}, sim_time s)``.
+RobotReading = tuple[Array, Array, dict[str, Array], float]
+
+
+class BridgeError(ValueError):
+    """A request the robot cannot carry out (bad reset, disturbance or command).
+
+    Attributes:
+        field: the offending request field (e.g. ``robot_pose``, ``target``).
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+class RobotBridge(ABC):
+    """Base class of a robot behind the bridge node.
+
+    Subclasses implement :meth:`read_state`, :meth:`apply_command`,
+    :meth:`hold` and :meth:`reset`; :meth:`advance` and
+    :meth:`apply_disturbance` have defaults suited to hardware (wait in wall
+    time; refuse disturbances).
+
+    Attributes:
+        scenario: scenario name put in every State (e.g. ``push-pull``).
+        nu: length of the command vector ``ctrl``.
+        simulated: whether :meth:`advance` steps a simulation (needed for the
+            ``lockstep`` clock; hardware runs in ``realtime`` only).
+    """
+
+    scenario: str = "unknown"
+    nu: int = 0
+    simulated: bool = False
+
+    def __init__(self) -> None:
+        self.episode = 0
+
+    @abstractmethod
+    def read_state(self) -> RobotReading:
+        """The current state: ``(qpos (nq,), qvel (nv,), extras, sim_time)``.
+
+        ``extras`` maps names to float64 arrays (e.g. ``goal`` ``(2,)`` m);
+        ``sim_time`` is the robot's clock since the episode start, s.
+        """
+
+    @abstractmethod
+    def apply_command(self, ctrl: Array) -> None:
+        """Apply actuator command ``ctrl`` ``(nu,)`` until the next call.
+
+        Raises:
+            BridgeError: ``ctrl`` has the wrong shape or is not finite.
+        """
+
+    @abstractmethod
+    def hold(self) -> None:
+        """Stop the robot: zero velocity, tools (e.g. suction) off, until the next command."""
+
+    @abstractmethod
+    def reset(self, request: ResetRequest) -> int:
+        """Start a new episode as ``request`` asks; return the new episode id.
+
+        Raises:
+            BridgeError: the request is impossible (``field`` names the culprit);
+                the previous episode then goes on unchanged.
+        """
+
+    def advance(self, duration: float) -> None:
+        """Let ``duration`` seconds of robot time pass with the current command.
+
+        Hardware waits in wall time (this default); a simulator steps its model.
+        """
+        time.sleep(max(0.0, duration))
+
+    def apply_disturbance(self, disturbance: Disturbance) -> None:
+        """Apply a disturbance (move an object, start an obstacle, ...).
+
+        Raises:
+            BridgeError: unsupported kind or target, or an impossible pose. The
+                default refuses every disturbance (a real robot cannot teleport boxes).
+        """
+        raise BridgeError("kind", f"{type(self).__name__} supports no disturbances")
+
+    def check_ctrl(self, ctrl: Array) -> Array:
+        """``ctrl`` as a finite float64 ``(nu,)`` vector, else :class:`BridgeError`."""
+        arr = np.asarray(ctrl, dtype=np.float64)
+        if arr.shape != (self.nu,):
+            raise BridgeError("ctrl", f"expected shape ({self.nu},), got {arr.shape}")
+        if not np.isfinite(arr).all():
+            raise BridgeError("ctrl", "must be finite")
+        return arr

@@ -1,0 +1,365 @@
+"""The bridge node: a :class:`RobotBridge` on the bus.
+
+Keys (robot namespace ``m3p2i/<robot>/``):
+
+- publishes :class:`State` on ``state`` (qpos, qvel and the bridge's extras,
+  e.g. ``goal`` (2,), ``box_pose`` (7,), ``dyn_pos`` (2,), ``dyn_vel`` (2,));
+- subscribes :class:`Command` on ``cmd`` and :class:`Disturbance` on ``disturbance``;
+- answers ``bridge/reset`` (:class:`ResetRequest` -> :class:`ResetReply`).
+
+Nothing is published before the first successful reset (or the ``autostart``
+reset made at start). Every reset increases the episode id; commands of
+another episode are dropped.
+
+Clock modes:
+
+``realtime``
+    The robot runs paced to wall time: every ``1 / state_rate`` s of wall time
+    the bridge applies the newest command, advances the same amount of sim
+    time and publishes a State. A command is fresh for ``command_timeout`` s
+    of wall time after it was *received* (the bridge's monotonic clock, so
+    sender clocks need not agree); when the newest command is older, or none
+    came this episode, the robot is held still (zero velocity, suction off).
+
+``lockstep`` (simulated robots only)
+    1. The bridge publishes the State of sim time ``t``.
+    2. It waits for a Command with ``episode`` equal to the State's episode and
+       ``for_sim_time == t`` (within 1e-6 s); others are ignored.
+    3. On that command it steps exactly ``control_period`` s of sim time with
+       it and goes to 1 with ``t + control_period``.
+    4. If none comes within ``lockstep_wait`` s of wall time it republishes
+       the same State (new ``seq``, same ``sim_time``) and waits again -- or,
+       only with ``lockstep_on_timeout = "hold-step"``, holds the robot and
+       steps one period without a command.
+    A reset ends the wait at once and starts again at 1 with the new episode.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ...schemas.keys import validate_name
+from ...schemas.messages import Command, Disturbance, ResetReply, ResetRequest, State
+from ..runtime.bus import Bus, Publisher
+from ..runtime.service import Service
+from .base import BridgeError, RobotBridge
+
+__all__ = ["AutoStart", "BridgeConfig", "BridgeNode"]
+
+#: Two sim times closer than this are the same tick, s.
+SIM_TIME_TOLERANCE = 1e-6
+
+
+class AutoStart(BaseModel):
+    """The reset made when the node starts (``--autostart CASE,SEED``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    case: str = Field(min_length=1)
+    seed: int = Field(default=0, ge=0)
+
+
+class BridgeConfig(BaseModel):
+    """Options of the bridge node (see the module docstring for the clock modes).
+
+    Attributes:
+        clock: ``realtime`` or ``lockstep``.
+        state_rate: realtime State rate (and sim step per tick = 1 / rate), Hz.
+        command_timeout: realtime: a command older than this holds the robot, s wall.
+        control_period: lockstep: sim time stepped per command, s.
+        lockstep_wait: lockstep: wall time waited for a command before acting, s.
+        lockstep_on_timeout: lockstep: ``republish`` the State (default) or
+            ``hold-step`` (hold and step one period without a command).
+        autostart: reset made at start, else the bridge waits for a reset query.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    clock: Literal["realtime", "lockstep"] = "realtime"
+    state_rate: float = Field(default=100.0, gt=0.0, le=1000.0)
+    command_timeout: float = Field(default=0.2, gt=0.0, le=60.0)
+    control_period: float = Field(default=0.04, gt=0.0, le=10.0)
+    lockstep_wait: float = Field(default=2.0, gt=0.0, le=600.0)
+    lockstep_on_timeout: Literal["republish", "hold-step"] = "republish"
+    autostart: AutoStart | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> BridgeConfig:
+        if self.autostart is not None:
+            validate_name(self.autostart.case, "autostart case")
+        return self
+
+
+class BridgeNode(Service):
+    """Publishes the robot's State, applies Commands and Disturbances, answers resets.
+
+    Args:
+        bus: the bus.
+        bridge: the robot (e.g. :class:`~.sim.SimBridge`).
+        config: node options.
+        robot: robot namespace.
+        service_id: instance id.
+        health_period: seconds between Health messages.
+        owns_bus: close the bus on shutdown.
+
+    Attributes (counters, read them for monitoring or tests):
+        published: States published; republished: lockstep re-sends of a State;
+        steps: lockstep steps taken on a command; timeout_steps: lockstep
+        ``hold-step`` steps; held_ticks: realtime ticks spent holding;
+        disturbances: disturbances applied.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        bridge: RobotBridge,
+        config: BridgeConfig | None = None,
+        *,
+        robot: str,
+        service_id: str = "0",
+        health_period: float = 1.0,
+        owns_bus: bool = False,
+    ) -> None:
+        super().__init__(
+            bus,
+            "bridge",
+            robot=robot,
+            service_id=service_id,
+            health_period=health_period,
+            owns_bus=owns_bus,
+        )
+        self.bridge = bridge
+        self.config = config or BridgeConfig()
+        if self.config.clock == "lockstep" and not bridge.simulated:
+            raise ValueError(
+                f"clock 'lockstep' needs a simulated robot, not {type(bridge).__name__}"
+            )
+        self._cond = threading.Condition()
+        self._episode = 0
+        self._cmd: Command | None = None
+        self._cmd_received = 0.0
+        self._state_pub: Publisher[State] | None = None
+        self._thread: threading.Thread | None = None
+        self.holding = True
+        self.published = 0
+        self.republished = 0
+        self.steps = 0
+        self.timeout_steps = 0
+        self.held_ticks = 0
+        self.disturbances = 0
+
+    @property
+    def episode(self) -> int:
+        """Current episode id (0 before the first reset)."""
+        return self._episode
+
+    # -- Service hooks --------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare the State publisher, the Command/Disturbance subscriptions, the reset
+        queryable; make the autostart reset; start the clock thread."""
+        self._state_pub = self.bus.publisher(self.keys.state, State)
+        self.bus.subscribe(self.keys.cmd, Command, self._on_command, queue_size=8)
+        self.bus.subscribe(self.keys.disturbance, Disturbance, self._on_disturbance)
+        self.bus.queryable(self.keys.bridge_reset, ResetRequest, ResetReply, self._on_reset)
+        auto = self.config.autostart
+        if auto is not None:
+            reply = self._on_reset(
+                ResetRequest(scenario=self.bridge.scenario, case=auto.case, seed=auto.seed)
+            )
+            if not reply.ok:
+                raise ValueError(f"--autostart {auto.case},{auto.seed}: {reply.error}")
+        loop = self._lockstep_loop if self.config.clock == "lockstep" else self._realtime_loop
+        self._thread = threading.Thread(target=self._guard(loop), name="bridge:clock", daemon=True)
+        self._thread.start()
+
+    def teardown(self) -> None:
+        """Stop the clock thread and hold the robot."""
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        with self._cond:
+            self.bridge.hold()
+
+    # -- handlers -------------------------------------------------------------------
+    def _reject(self, key: str, reason: str) -> None:
+        n = self.bus.stats.add(key, "rejected")
+        if n in (1, 10, 100) or n % 1000 == 0:
+            self.log.warning("rejected a message on %s (%d so far): %s", key, n, reason)
+
+    def _on_command(self, cmd: Command) -> None:
+        if cmd.robot != self.keys.robot:
+            self._reject(self.keys.cmd, f"command for robot {cmd.robot!r}")
+            return
+        try:
+            self.bridge.check_ctrl(cmd.ctrl)
+        except BridgeError as exc:
+            self._reject(self.keys.cmd, str(exc))
+            return
+        with self._cond:
+            if cmd.episode != self._episode or self._episode == 0:
+                self.bus.stats.add(self.keys.cmd, "dropped")
+                return
+            self._cmd = cmd
+            self._cmd_received = time.monotonic()
+            self._cond.notify_all()
+
+    def _on_disturbance(self, disturbance: Disturbance) -> None:
+        key = self.keys.disturbance
+        if disturbance.robot != self.keys.robot:
+            self._reject(key, f"disturbance for robot {disturbance.robot!r}")
+            return
+        with self._cond:
+            if self._episode == 0:
+                self._reject(key, "no episode yet")
+                return
+            try:
+                self.bridge.apply_disturbance(disturbance)
+            except BridgeError as exc:
+                self._reject(key, str(exc))
+                return
+            self.disturbances += 1
+        self.log.info("applied %s on %s", disturbance.kind, disturbance.target)
+
+    def _on_reset(self, request: ResetRequest) -> ResetReply:
+        with self._cond:
+            try:
+                episode = self.bridge.reset(request)
+            except BridgeError as exc:
+                self.log.warning("reset refused: %s", exc)
+                return ResetReply(ok=False, error=str(exc), episode=self._episode)
+            except Exception as exc:
+                self.log.exception("reset failed")
+                return ResetReply(
+                    ok=False, error=f"{type(exc).__name__}: {exc}", episode=self._episode
+                )
+            self._episode = episode
+            self._cmd = None
+            self.holding = True
+            self._cond.notify_all()
+        self.log.info("reset: episode %d (%s, seed %d)", episode, request.case, request.seed)
+        return ResetReply(ok=True, episode=episode)
+
+    # -- clock ----------------------------------------------------------------------
+    def _guard(self, loop: Callable[[], None]) -> Callable[[], None]:
+        """Run ``loop`` until stop; an unexpected error is logged and the loop restarted."""
+
+        def run() -> None:
+            while not self.stop_event.is_set():
+                try:
+                    loop()
+                except Exception:
+                    self.log.exception("clock loop failed; restarting in 0.5 s")
+                    self.status = "degraded"
+                    self.stop_event.wait(0.5)
+
+        return run
+
+    def _publish_state(self) -> float:
+        """Publish the current State (lock held); return its sim time."""
+        assert self._state_pub is not None
+        qpos, qvel, extras, sim_time = self.bridge.read_state()
+        self._state_pub.put(
+            State(
+                seq=self._state_pub.next_seq(),
+                sim_time=sim_time,
+                robot=self.keys.robot,
+                scenario=self.bridge.scenario,
+                episode=self._episode,
+                qpos=np.asarray(qpos, dtype=np.float64),
+                qvel=np.asarray(qvel, dtype=np.float64),
+                extras={k: np.asarray(v, dtype=np.float64) for k, v in extras.items()},
+            )
+        )
+        self.published += 1
+        return sim_time
+
+    def _realtime_loop(self) -> None:
+        period = 1.0 / self.config.state_rate
+        timeout = self.config.command_timeout
+        next_tick = time.monotonic()
+        while not self.stop_event.is_set():
+            with self._cond:
+                if self._episode == 0:
+                    self._cond.wait(0.1)
+                    next_tick = time.monotonic()
+                    continue
+                cmd = self._cmd
+                fresh = cmd is not None and time.monotonic() - self._cmd_received <= timeout
+                if fresh and cmd is not None:
+                    self.bridge.apply_command(cmd.ctrl)
+                    if self.holding:
+                        self.log.info("commands fresh again: driving")
+                    self.holding = False
+                else:
+                    self.bridge.hold()
+                    if not self.holding:
+                        self.log.warning("no command for %.3f s: holding the robot", timeout)
+                    self.holding = True
+                    self.held_ticks += 1
+                if self.bridge.simulated:
+                    self.bridge.advance(period)
+                self._publish_state()
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < -period:  # fell behind (slow machine): do not try to catch up
+                next_tick = time.monotonic()
+            elif delay > 0:
+                self.stop_event.wait(delay)
+
+    def _matching(self, episode: int, sim_time: float) -> Command | None:
+        cmd = self._cmd
+        if (
+            cmd is not None
+            and cmd.episode == episode
+            and abs(cmd.for_sim_time - sim_time) <= SIM_TIME_TOLERANCE
+        ):
+            return cmd
+        return None
+
+    def _lockstep_loop(self) -> None:
+        cfg = self.config
+        while not self.stop_event.is_set():
+            with self._cond:
+                if self._episode == 0:
+                    self._cond.wait(0.1)
+                    continue
+                episode = self._episode
+                sim_time = self._publish_state()
+                deadline = time.monotonic() + cfg.lockstep_wait
+                cmd = self._matching(episode, sim_time)
+                while cmd is None and not self.stop_event.is_set() and self._episode == episode:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self._cond.wait(min(remaining, 0.1))
+                    cmd = self._matching(episode, sim_time)
+                if self.stop_event.is_set() or self._episode != episode:
+                    continue
+                if cmd is not None:
+                    self.bridge.apply_command(cmd.ctrl)
+                    self.bridge.advance(cfg.control_period)
+                    self._cmd = None
+                    self.holding = False
+                    self.steps += 1
+                elif cfg.lockstep_on_timeout == "hold-step":
+                    self.bridge.hold()
+                    self.bridge.advance(cfg.control_period)
+                    self.holding = True
+                    self.timeout_steps += 1
+                    self.log.warning("no command for t=%.3f s: held and stepped", sim_time)
+                else:
+                    self.republished += 1
+                    if self.republished in (1, 10, 100) or self.republished % 1000 == 0:
+                        self.log.warning(
+                            "no command for t=%.3f s within %.1f s: republishing (%d so far)",
+                            sim_time,
+                            cfg.lockstep_wait,
+                            self.republished,
+                        )

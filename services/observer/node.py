@@ -1,0 +1,96 @@
+"""The observer node: State -> Observation on every state received.
+
+Subscribes :class:`State` on ``m3p2i/<robot>/state`` (latest only: a slow
+observer skips states rather than lagging) and publishes :class:`Observation`
+on ``m3p2i/<robot>/observation`` with the state's ``sim_time`` and
+``episode``. A state it cannot interpret (another robot or scenario, wrong
+shapes, no goal) is counted as rejected on the state key and skipped.
+"""
+
+from __future__ import annotations
+
+from ...schemas.messages import Observation, State
+from ..runtime.bus import Bus, Publisher
+from ..runtime.service import Service
+from .core import ObserverConfig, StateObservationError, StateObserver, make_state_observer
+
+__all__ = ["ObserverNode"]
+
+
+class ObserverNode(Service):
+    """Publishes the scenario's symbolic observation of each State.
+
+    Args:
+        bus: the bus.
+        config: scenario and thresholds.
+        robot: robot namespace.
+        service_id: instance id.
+        health_period: seconds between Health messages.
+        owns_bus: close the bus on shutdown.
+
+    Attributes:
+        published: Observations published.
+        last: the latest Observation published (or None).
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        config: ObserverConfig | None = None,
+        *,
+        robot: str,
+        service_id: str = "0",
+        health_period: float = 1.0,
+        owns_bus: bool = False,
+    ) -> None:
+        super().__init__(
+            bus,
+            "observer",
+            robot=robot,
+            service_id=service_id,
+            health_period=health_period,
+            owns_bus=owns_bus,
+        )
+        self.config = config or ObserverConfig()
+        self.observer: StateObserver = make_state_observer(self.config)
+        self._pub: Publisher[Observation] | None = None
+        self.published = 0
+        self.last: Observation | None = None
+
+    def setup(self) -> None:
+        """Declare the Observation publisher and the State subscription."""
+        self._pub = self.bus.publisher(self.keys.observation, Observation)
+        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+
+    def _reject(self, reason: str) -> None:
+        n = self.bus.stats.add(self.keys.state, "rejected")
+        if n in (1, 10, 100) or n % 1000 == 0:
+            self.log.warning("rejected a state (%d so far): %s", n, reason)
+
+    def _on_state(self, state: State) -> None:
+        if state.robot != self.keys.robot:
+            self._reject(f"state of robot {state.robot!r}")
+            return
+        if state.scenario != self.config.scenario:
+            self._reject(
+                f"state of scenario {state.scenario!r}, observer runs {self.config.scenario!r}"
+            )
+            return
+        try:
+            values = self.observer(state)
+        except StateObservationError as exc:
+            self._reject(str(exc))
+            return
+        assert self._pub is not None
+        obs = Observation(
+            seq=self._pub.next_seq(),
+            sim_time=state.sim_time,
+            robot=self.keys.robot,
+            episode=state.episode,
+            values=values,
+        )
+        self._pub.put(obs)
+        self.published += 1
+        if self.last is None or self.last.values != values or self.last.episode != obs.episode:
+            self.log.info("episode %d t=%.2f s: %s", obs.episode, obs.sim_time, values)
+        self.last = obs
