@@ -36,9 +36,9 @@ from ...schemas.messages import (
     InfoRequest,
     Observation,
     Plan,
-    PlanStatus,
     PlanAlternative,
     PlannerState,
+    PlanStatus,
     State,
 )
 from ...schemas.messages import ParamValue as WireParam
