@@ -33,7 +33,8 @@ import threading
 import time
 import uuid
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -244,7 +245,9 @@ class WorkerPool:
             self._stats[LOCAL] = ParticipantStats()
         self._ids = itertools.count()
         self._prefix = uuid.uuid4().hex[:8]
-        self._waiters = ThreadPoolExecutor(max_workers=8, thread_name_prefix="pool-wait")
+        self._waiters = ThreadPoolExecutor(
+            max_workers=self.cfg.max_workers + 1, thread_name_prefix="pool-wait"
+        )
         self._live_sub: Subscription | None = None
         self.iterations = 0
         self.dropped_samples = 0
@@ -404,7 +407,7 @@ class WorkerPool:
                 rollout_s += r
                 cost_s += c
                 self._record_local(s.stop - s.start, (r + c) * 1e3)
-        missing = self._collect(remote, costs)
+        missing = self._collect(remote, costs, deadline)
         dropped, redone = M - start, 0  # no participant at all: everything dropped
         for s in missing:
             n = s.stop - s.start
@@ -435,13 +438,8 @@ class WorkerPool:
         return Evaluation(costs=costs, rollout_s=max(elapsed - cost_s, 0.0), cost_s=cost_s)
 
     def _fits_locally(self, n: int, deadline: float) -> bool:
-        if self.cfg.local_threads <= 0 or not self.cfg.redo_locally:
-            return False
-        with self._lock:
-            cap = self._stats[LOCAL].capacity
-        if cap is None:
-            return False
-        return time.perf_counter() + n / cap * 1e-3 <= deadline
+        ms = self._local_ms(n)
+        return ms is not None and time.perf_counter() + ms * 1e-3 <= deadline
 
     def _record_local(self, n: int, ms: float) -> None:
         with self._lock:
@@ -516,21 +514,50 @@ class WorkerPool:
 
         s.arrival = self._waiters.submit(wait_arrival)
 
-    def _collect(self, remote: Sequence[_Slice], costs: Array) -> list[_Slice]:
-        """Read the replies until the deadline; return the slices still missing."""
-        missing: list[_Slice] = []
-        for s in remote:
-            ok = False
-            if s.pending is not None and s.arrival is not None:
-                try:
-                    arrived = s.arrival.result(timeout=max(s.pending.timeout, 0.0) + 0.05)
-                except Exception:
-                    arrived = time.perf_counter()
-                replies = s.pending.replies(timeout=0.0)
-                ok = self._accept(s, replies, costs, arrived)
-            if not ok:
-                self._record_timeout(s.who)
-                missing.append(s)
+    def _local_ms(self, n: int) -> float | None:
+        """Predicted local wall time for ``n`` samples, ms (None: no local redo possible)."""
+        if self.cfg.local_threads <= 0 or not self.cfg.redo_locally:
+            return None
+        with self._lock:
+            cap = self._stats[LOCAL].capacity
+        return None if cap is None else n / cap
+
+    def _collect(self, remote: Sequence[_Slice], costs: Array, deadline: float) -> list[_Slice]:
+        """Read the replies; return the slices still missing at the cut-off.
+
+        The pool waits until ``deadline`` minus the predicted local time to
+        redo what is still outstanding (so a redo can finish in time); when
+        even that does not fit it waits until ``deadline`` and drops.
+        """
+        missing = [s for s in remote if s.arrival is None]
+        waiting: dict[Future[float], _Slice] = {
+            s.arrival: s for s in remote if s.arrival is not None
+        }
+
+        def cutoff_for(outstanding: int) -> float:
+            ms = self._local_ms(outstanding)
+            # margin: the prediction is an average, and the redo must still fit
+            return deadline if ms is None else deadline - (1.25 * ms + 1.0) * 1e-3
+
+        first = cutoff_for(sum(s.stop - s.start for s in (*missing, *waiting.values())))
+        cutoff = first if first > time.perf_counter() else deadline
+        while waiting:
+            outstanding = sum(s.stop - s.start for s in (*missing, *waiting.values()))
+            cutoff = max(cutoff, cutoff_for(outstanding))
+            remaining = cutoff - time.perf_counter()
+            if remaining <= 0:
+                break
+            done, _ = wait_futures(list(waiting), timeout=remaining, return_when=FIRST_COMPLETED)
+            for fut in done:
+                s = waiting.pop(fut)
+                assert s.pending is not None
+                arrived = fut.result() if fut.exception() is None else time.perf_counter()
+                if not self._accept(s, s.pending.replies(timeout=0.0), costs, arrived):
+                    missing.append(s)
+        missing.extend(waiting.values())
+        for s in missing:
+            self._record_timeout(s.who)
+        missing.sort(key=lambda s: s.start)
         return missing
 
     def _accept(
