@@ -1,0 +1,244 @@
+"""Bridge + observer + aip + disturbance nodes together over MemoryBus."""
+
+from __future__ import annotations
+
+import faulthandler
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from m3p2i_aip.schemas import (
+    Ack,
+    Command,
+    Disturbance,
+    InfoRequest,
+    Observation,
+    Plan,
+    PlannerState,
+    ResetReply,
+    ResetRequest,
+    RobotKeys,
+    State,
+)
+from m3p2i_aip.services.aip.node import AipNode
+from m3p2i_aip.services.bridge import BridgeConfig, BridgeNode, SimBridge
+from m3p2i_aip.services.disturbance import DisturbanceNode, DisturbanceScript
+from m3p2i_aip.services.observer import ObserverNode
+from m3p2i_aip.services.runtime import Bus, MemoryNetwork, Service
+
+KEYS = RobotKeys("r1")
+GOAL = np.array([-3.75, -3.75, 0.0])
+
+
+@pytest.fixture(autouse=True)
+def _watchdog() -> Iterator[None]:
+    faulthandler.dump_traceback_later(30.0, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
+
+
+def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+class Rig:
+    """Nodes on one memory network, a test bus recording states, observations and plans."""
+
+    def __init__(self) -> None:
+        self.net = MemoryNetwork()
+        self.nodes: list[Service] = []
+        self.test = self.net.bus("test")
+        self.states: list[State] = []
+        self.observations: list[Observation] = []
+        self.plans: list[Plan] = []
+        self.test.subscribe(KEYS.state, State, self.states.append, queue_size=1024)
+        self.test.subscribe(
+            KEYS.observation, Observation, self.observations.append, queue_size=1024
+        )
+        self.test.subscribe(KEYS.plan, Plan, self.plans.append, queue_size=1024)
+
+    def bus(self, name: str) -> Bus:
+        return self.net.bus(name)
+
+    def add(self, node: Service) -> Service:
+        node.start()
+        self.nodes.append(node)
+        return node
+
+    def hold_controller(self) -> None:
+        """Answer every state with a zero command, so lockstep sim time advances."""
+
+        def answer(state: State) -> None:
+            self.test.publish(
+                KEYS.cmd,
+                Command(
+                    robot="r1",
+                    episode=state.episode,
+                    ctrl=[0.0, 0.0, 0.0],
+                    for_sim_time=state.sim_time,
+                ),
+            )
+
+        self.test.subscribe(KEYS.state, State, answer, latest_only=True)
+
+    def reset(self, **update: object) -> ResetReply:
+        request = ResetRequest(scenario="push-pull", case="middle-corner", seed=0).model_copy(
+            update=update
+        )
+        return self.test.get_one(KEYS.bridge_reset, request, ResetReply)
+
+    def close(self) -> None:
+        for node in reversed(self.nodes):
+            node.shutdown()
+        self.test.close()
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig()
+    yield r
+    r.close()
+
+
+def bridge(rig: Rig, wait: float = 0.2) -> BridgeNode:
+    node = BridgeNode(
+        rig.bus("bridge"),
+        SimBridge(),
+        BridgeConfig(clock="lockstep", lockstep_wait=wait),
+        robot="r1",
+        health_period=0,
+        owns_bus=True,
+    )
+    rig.add(node)
+    return node
+
+
+def test_observer_flags_goal_reached(rig: Rig) -> None:
+    bridge(rig)
+    observer = rig.add(ObserverNode(rig.bus("obs"), robot="r1", health_period=0, owns_bus=True))
+    assert rig.reset(goal_pose=GOAL).ok
+    assert wait_for(lambda: bool(rig.observations))
+    first = rig.observations[-1]
+    assert first.values == {"goal": 1} and first.episode == 1 and first.sim_time == 0.0
+    # box on the goal, within delta (0.1 m < 0.15 m) and aligned
+    assert rig.reset(goal_pose=GOAL, box_pose=GOAL + [0.1, 0.0, 0.05]).ok
+    assert wait_for(lambda: rig.observations[-1].episode == 2)
+    assert rig.observations[-1].values == {"goal": 0}
+    assert isinstance(observer, ObserverNode) and observer.published >= 2
+    # beyond delta: not at the goal
+    assert rig.reset(goal_pose=GOAL, box_pose=GOAL + [0.2, 0.0, 0.05]).ok
+    assert wait_for(lambda: rig.observations[-1].episode == 3)
+    assert rig.observations[-1].values == {"goal": 1}
+
+
+def test_aip_plans_push_pull_then_idle_success(rig: Rig) -> None:
+    bridge(rig)
+    rig.add(ObserverNode(rig.bus("obs"), robot="r1", health_period=0, owns_bus=True))
+    aip = rig.add(AipNode(rig.bus("aip"), robot="r1", health_period=0, owns_bus=True))
+    rig.hold_controller()
+    assert rig.reset(goal_pose=GOAL).ok
+    assert wait_for(lambda: bool(rig.plans))
+    plan = rig.plans[0]
+    assert plan.status == "action" and plan.episode == 1
+    assert [a.action for a in plan.alternatives] == ["push", "pull"]
+    assert [a.cost for a in plan.alternatives] == ["push", "pull"]
+    assert plan.alternatives[0].params == {"obj": "box", "goal": [-3.75, -3.75]}
+    # 1 Hz of sim time: sim time advances with the hold controller, the plan repeats
+    assert wait_for(lambda: len(rig.plans) >= 2, timeout=5.0)
+    assert rig.plans[1].sim_time - rig.plans[0].sim_time == pytest.approx(1.0, abs=0.05)
+    state = rig.test.get_one(KEYS.planner_state, InfoRequest(), PlannerState)
+    assert state.status == "action" and state.episode == 1
+    assert state.beliefs["goal"].shape == (2,) and state.beliefs["goal"][1] > 0.9
+    assert state.free_energies and all(np.isfinite(list(state.free_energies.values())))
+    assert [a.action for a in state.alternatives] == ["push", "pull"]
+    # the box reaches the goal: the plan changes at once
+    rig.test.publish(
+        KEYS.disturbance,
+        Disturbance(robot="r1", kind="move_object", target="box", pose=GOAL + [0, 0, 0.05]),
+    )
+    assert wait_for(lambda: rig.plans[-1].status == "idle_success", timeout=3.0)
+    assert rig.plans[-1].alternatives == []
+    assert isinstance(aip, AipNode)
+    assert (
+        rig.test.get_one(KEYS.planner_state, InfoRequest(), PlannerState).status == "idle_success"
+    )
+
+
+def test_disturbance_node_injects_and_runs_its_script(rig: Rig, tmp_path: Path) -> None:
+    bridge_node = bridge(rig)
+    script = tmp_path / "script.json"
+    script.write_text(
+        json.dumps(
+            {
+                "seed": 5,
+                "disturbances": [
+                    {
+                        "at_time": 0.2,
+                        "kind": "move_object",
+                        "target": "box",
+                        "random_free_place": True,
+                    },
+                    {"on_observation": {"goal": 0}, "kind": "steal", "target": "box"},
+                ],
+            }
+        )
+    )
+    rig.add(ObserverNode(rig.bus("obs"), robot="r1", health_period=0, owns_bus=True))
+    dist = DisturbanceNode(
+        rig.bus("dist"), DisturbanceScript.load(script), robot="r1", health_period=0, owns_bus=True
+    )
+    rig.add(dist)
+    sent: list[Disturbance] = []
+    rig.test.subscribe(KEYS.disturbance, Disturbance, sent.append)
+    assert rig.reset(goal_pose=GOAL).ok
+    assert wait_for(lambda: bool(rig.states))
+    start_box = rig.states[-1].qpos[2:4].copy()
+
+    # on demand: validated and forwarded; the bridge moves the box
+    ack = rig.test.get_one(
+        KEYS.disturbance_inject,
+        Disturbance(robot="r1", kind="move_object", target="box", pose=[1.0, -1.0, 0.05]),
+        Ack,
+    )
+    assert ack.ok
+    assert wait_for(lambda: np.allclose(rig.states[-1].qpos[2:4], [1.0, -1.0]), timeout=1.0)
+    for bad, field in (
+        (
+            Disturbance(robot="r1", kind="move_object", target="dyn_obstacle", pose=[0, 0, 0]),
+            "target",
+        ),
+        (Disturbance(robot="r9", kind="stop_obstacle", target="dyn_obstacle"), "robot"),
+    ):
+        ack = rig.test.get_one(KEYS.disturbance_inject, bad, Ack)
+        assert not ack.ok and ack.error.startswith(field)
+
+    # scripted by observation: the box put on the goal is stolen at once (once per episode)
+    rig.test.publish(
+        KEYS.disturbance,
+        Disturbance(robot="r1", kind="move_object", target="box", pose=GOAL + [0, 0, 0.05]),
+    )
+    assert wait_for(lambda: any(d.kind == "steal" for d in sent), timeout=2.0)
+    assert wait_for(lambda: rig.observations[-1].values == {"goal": 1}, timeout=2.0)
+    assert np.linalg.norm(rig.states[-1].qpos[2:4] - GOAL[:2]) > 1.0
+
+    # scripted by time: sim time advances with commands, the box jumps to a random free place
+    rig.hold_controller()
+    assert wait_for(lambda: rig.states[-1].sim_time >= 0.3, timeout=3.0)
+    moved = [d for d in sent if d.kind == "move_object" and d.pose is not None and d.pose[0] != 1.0]
+    moved = [d for d in moved if not np.allclose(d.pose[:2], GOAL[:2])]
+    assert len(moved) == 1
+    box = moved[0].pose[:2]
+    assert np.all(np.abs(box) < 3.95 - 0.2)
+    assert not np.allclose(box, start_box)
+    assert wait_for(lambda: np.allclose(rig.states[-1].qpos[2:4], box, atol=0.05), timeout=1.0)
+    time.sleep(0.2)
+    assert sum(d.kind == "steal" for d in sent) == 1
+    assert bridge_node.disturbances >= 4
