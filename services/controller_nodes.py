@@ -1,0 +1,169 @@
+"""Factories of the controller-side services for ``m3p2i serve <name>``.
+
+``NODE_FACTORIES[name](bus, settings, args)`` builds the service from an open
+bus (which the service then owns and closes), the bus settings (robot and
+service id) and the parsed node options that :func:`add_arguments` added::
+
+    add_bus_arguments(parser); add_arguments("worker", parser)
+    ns = parser.parse_args(argv)
+    settings = settings_from_args(ns)
+    bus = open_bus(settings)
+    NODE_FACTORIES["worker"](bus, settings, ns).run_forever()
+
+Options of ``m3p2i``: ``--scenario``, ``--threads`` (local rollout threads,
+default all cores, 0 = remote only), ``--pool``, ``--remote/--no-remote``,
+``--deadline`` (s, default 0.8 x control period), ``--pace realtime|lockstep``,
+``--idle-command none|zero``, ``--seed``.
+Options of ``worker``: ``--pool``, ``--worker-id`` (default the ``--id``),
+``--threads`` (default 1), ``--max-samples``.
+
+Bad option values raise :class:`NodeOptionError` naming the option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable
+from typing import Any
+
+from pydantic import ValidationError
+
+from ..scenarios.registry import UnknownScenario, scenario_names
+from ..schemas.keys import validate_name
+from .runtime.bus import Bus
+from .runtime.config import BusSettings
+from .runtime.service import Service
+
+__all__ = ["NODE_FACTORIES", "NodeFactory", "NodeOptionError", "add_arguments"]
+
+NodeFactory = Callable[[Bus, BusSettings, argparse.Namespace], Service]
+
+
+class NodeOptionError(ValueError):
+    """A node option has an invalid value; the message names the option."""
+
+
+def _arg(args: argparse.Namespace, name: str, default: Any) -> Any:
+    value = getattr(args, name, None)
+    return default if value is None else value
+
+
+def _check_name(option: str, value: str) -> str:
+    try:
+        return validate_name(value, option)
+    except ValueError as exc:
+        raise NodeOptionError(f"{option}: {exc}") from None
+
+
+def _check_int(option: str, value: Any, minimum: int) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise NodeOptionError(f"{option} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def add_arguments(name: str, parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the options of node ``name`` (``m3p2i`` or ``worker``) to ``parser``."""
+    if name not in NODE_FACTORIES:
+        raise NodeOptionError(f"unknown node {name!r}; known: {', '.join(sorted(NODE_FACTORIES))}")
+    group = parser.add_argument_group(name)
+    if name == "m3p2i":
+        group.add_argument("--scenario", help="scenario name (default push-pull)")
+        group.add_argument(
+            "--threads", type=int, help="local rollout threads (default all cores, 0 = none)"
+        )
+        group.add_argument("--pool", help="rollout worker pool name (default 'default')")
+        group.add_argument(
+            "--remote",
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help="use the pool's remote workers (default on)",
+        )
+        group.add_argument(
+            "--deadline", type=float, help="rollout deadline per iteration, s (0.8 x period)"
+        )
+        group.add_argument("--pace", choices=["realtime", "lockstep"], help="default realtime")
+        group.add_argument(
+            "--idle-command",
+            dest="idle_command",
+            choices=["none", "zero"],
+            help="command sent without a plan (default none)",
+        )
+        group.add_argument("--seed", type=int, help="sampler seed (default 0)")
+    else:
+        group.add_argument("--pool", help="pool name (default 'default')")
+        group.add_argument("--worker-id", dest="worker_id", help="worker id (default the --id)")
+        group.add_argument("--threads", type=int, help="rollout threads (default 1)")
+        group.add_argument(
+            "--max-samples", dest="max_samples", type=int, help="largest batch (default 4096)"
+        )
+    return parser
+
+
+def make_controller(bus: Bus, settings: BusSettings, args: argparse.Namespace) -> Service:
+    """The ``m3p2i`` controller node from bus settings and parsed options."""
+    from .m3p2i.node import ControllerNode, ControllerOptions
+
+    scenario = _arg(args, "scenario", "push-pull")
+    if scenario not in scenario_names():
+        raise NodeOptionError(
+            f"--scenario: unknown scenario {scenario!r}; known: {', '.join(scenario_names())}"
+        )
+    threads = _check_int("--threads", _arg(args, "threads", os.cpu_count() or 1), 0)
+    deadline = _arg(args, "deadline", None)
+    if deadline is not None and not (isinstance(deadline, int | float) and 0 < deadline < 60):
+        raise NodeOptionError(
+            f"--deadline must be a number of seconds in (0, 60), got {deadline!r}"
+        )
+    remote = bool(_arg(args, "remote", True))
+    if threads == 0 and not remote:
+        raise NodeOptionError("--threads 0 needs --remote (no rollout capacity otherwise)")
+    pace = _arg(args, "pace", "realtime")
+    idle = _arg(args, "idle_command", "none")
+    seed = _check_int("--seed", _arg(args, "seed", 0), 0)
+    try:
+        options = ControllerOptions(
+            scenario=scenario,
+            threads=threads,
+            pool=_check_name("--pool", _arg(args, "pool", "default")),
+            remote=remote,
+            deadline_s=deadline,
+            pace=pace,
+            idle_command=idle,
+            seed=seed,
+        )
+    except ValidationError as exc:
+        raise NodeOptionError(f"m3p2i options: {exc}") from None
+    try:
+        return ControllerNode(
+            bus,
+            robot=settings.robot,
+            service_id=settings.service_id,
+            options=options,
+            owns_bus=True,
+        )
+    except UnknownScenario as exc:
+        raise NodeOptionError(f"--scenario: {exc}") from None
+
+
+def make_worker(bus: Bus, settings: BusSettings, args: argparse.Namespace) -> Service:
+    """The ``worker`` rollout node from bus settings and parsed options."""
+    from .worker.node import WorkerNode
+
+    pool = _check_name("--pool", _arg(args, "pool", "default"))
+    worker_id = _check_name("--worker-id", _arg(args, "worker_id", settings.service_id))
+    threads = _check_int("--threads", _arg(args, "threads", 1), 1)
+    max_samples = _check_int("--max-samples", _arg(args, "max_samples", 4096), 1)
+    return WorkerNode(
+        bus,
+        robot=settings.robot,
+        service_id=settings.service_id,
+        pool=pool,
+        worker_id=worker_id,
+        threads=threads,
+        max_samples=max_samples,
+        owns_bus=True,
+    )
+
+
+NODE_FACTORIES: dict[str, NodeFactory] = {"m3p2i": make_controller, "worker": make_worker}

@@ -1,0 +1,341 @@
+"""The M3P2I controller service: State + Plan in, Command out.
+
+Subscriptions: ``m3p2i/<robot>/state`` (latest only) and ``m3p2i/<robot>/plan``.
+The latest plan's alternatives ``PlanAlternative(action, params)`` become
+``CostSpec(action, params)`` and, through ``scenario.skills``, the
+controller's alternatives and costs. Every new State triggers one M3P2I
+iteration on the controller's own thread (never on a bus thread), whose
+command is published on ``m3p2i/<robot>/cmd`` as
+``Command(ctrl, for_sim_time=state.sim_time, episode=state.episode)``.
+
+Pacing (``pace``):
+  * ``lockstep``: one iteration per State, as fast as they come (the sim
+    bridge waits for the command before it steps);
+  * ``realtime``: paced by state arrival, but at most one iteration per
+    control period of wall time: a State arriving early waits for the period
+    to end and the newest State at that moment is used.
+
+Without a plan (before the first one, or while the planner is idle: status
+``idle_success`` / ``idle_fail``) the node sends no command by default
+(``idle_command="none"``; the bridge holds the robot still when commands go
+stale); with ``idle_command="zero"`` it answers each State with a zero command,
+which keeps a lock-step bridge moving.
+
+A State whose ``episode`` differs from the previous one resets the controller
+(means, temperatures, warm start). Plans of an older episode than the newest
+plan seen are ignored.
+
+Rollouts go through a :class:`~.pool.WorkerPool`: local threads plus, when
+enabled, the remote workers of the pool. The queryable
+``m3p2i/<robot>/controller/state`` answers ``InfoRequest`` with a
+``ControllerState`` of the latest iteration.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ...scenarios.base import Array, CostSpec, EnvState
+from ...scenarios.registry import get_scenario
+from ...schemas.messages import (
+    Command,
+    ControllerState,
+    InfoRequest,
+    Plan,
+    PlanAlternative,
+    State,
+)
+from ..runtime.bus import Bus, Publisher
+from ..runtime.service import Service
+from .controller import M3P2I, IterationReport
+from .pool import WIRE_INF, PoolConfig, WorkerPool
+
+__all__ = ["ControllerNode", "ControllerOptions", "env_from_extras", "scenario_spec"]
+
+#: State extras that are renamed for the costs (bridge name -> cost env name).
+_EXTRA_ALIASES = {"dyn_obstacle_pos": "dyn_pos", "dyn_obstacle_vel": "dyn_vel"}
+
+
+class ControllerOptions(BaseModel):
+    """Options of the controller node.
+
+    Attributes:
+        scenario: scenario name (registry), e.g. ``push-pull``.
+        threads: local rollout threads (default: all cores); 0 = remote only.
+        pool: worker pool name.
+        remote: use the pool's remote workers.
+        deadline_s: per-iteration rollout deadline, s of wall time
+            (default: 0.8 x the scenario's control period).
+        pace: ``realtime`` or ``lockstep`` (see the module docstring).
+        idle_command: ``none`` or ``zero``: what to send without a plan.
+        seed: seed of the controller's sampler.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    scenario: str = "push-pull"
+    threads: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0)
+    pool: str = "default"
+    remote: bool = True
+    deadline_s: float | None = Field(default=None, gt=0)
+    pace: Literal["realtime", "lockstep"] = "realtime"
+    idle_command: Literal["none", "zero"] = "none"
+    seed: int = Field(default=0, ge=0)
+
+
+def env_from_extras(extras: dict[str, Array], sim_time: float) -> EnvState:
+    """State extras -> the costs' EnvState (``dyn_obstacle_*`` renamed ``dyn_*``)."""
+    values = {_EXTRA_ALIASES.get(k, k): np.asarray(v, dtype=np.float64) for k, v in extras.items()}
+    return EnvState(time=sim_time, values=values)
+
+
+def scenario_spec(scenario: Any) -> dict[str, Any]:
+    """``{"name", "config"}`` a worker rebuilds ``scenario`` from ({} = default config)."""
+    cfg = scenario.cfg
+    config = {} if cfg == type(cfg)() else cfg.model_dump(mode="json")
+    return {"name": scenario.name, "config": config}
+
+
+def _finite(x: Any) -> float:
+    v = float(x)
+    if np.isnan(v):
+        return 0.0
+    return float(np.clip(v, -WIRE_INF, WIRE_INF))
+
+
+@dataclass
+class _Snapshot:
+    episode: int
+    alternatives: list[PlanAlternative]
+    report: IterationReport | None
+    timings: dict[str, float]
+    rate_hz: float
+    sim_time: float
+
+
+class ControllerNode(Service):
+    """The controller service of one robot (see the module docstring).
+
+    Args:
+        bus: the bus.
+        robot, service_id: robot namespace and instance id.
+        options: node options.
+        scenario: a scenario bundle to use instead of ``options.scenario``
+            from the registry (tests pass smaller configurations).
+        health_period, owns_bus: see :class:`~m3p2i_aip.services.runtime.Service`.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        *,
+        robot: str = "robot0",
+        service_id: str = "0",
+        options: ControllerOptions | None = None,
+        scenario: Any | None = None,
+        health_period: float = 1.0,
+        owns_bus: bool = False,
+    ) -> None:
+        super().__init__(
+            bus,
+            "m3p2i",
+            robot=robot,
+            service_id=service_id,
+            health_period=health_period,
+            owns_bus=owns_bus,
+        )
+        self.options = options or ControllerOptions()
+        self.scenario = scenario if scenario is not None else get_scenario(self.options.scenario)
+        self.ccfg = self.scenario.cfg.controller
+        self.control_period = float(getattr(self.scenario.cfg, "control_period", self.ccfg.dt))
+        deadline = self.options.deadline_s or 0.8 * self.control_period
+        self.pool_config = PoolConfig(
+            pool=self.options.pool,
+            use_remote=self.options.remote,
+            local_threads=self.options.threads,
+            deadline_s=deadline,
+        )
+        self.controller = M3P2I(self.ccfg, seed=self.options.seed)
+        self.spec = scenario_spec(self.scenario)
+        self.pool: WorkerPool | None = None
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._latest: State | None = None
+        self._plan: Plan | None = None
+        self._episode: int | None = None
+        self._bound_keys: tuple[str, ...] = ()
+        self._bound: Any = None
+        self._thread: threading.Thread | None = None
+        self._cmd: Publisher[Command] | None = None
+        self._next_due = 0.0
+        self._last_iter_at: float | None = None
+        self._rate_hz = 0.0
+        self._snapshot = _Snapshot(0, [], None, {}, 0.0, 0.0)
+        self.iterations = 0
+        self.resets = 0
+        self.skipped = 0
+
+    # -- lifecycle ------------------------------------------------------------------
+    def setup(self) -> None:
+        """Pool, publisher, subscriptions, queryable and the control thread."""
+        self.pool = WorkerPool(
+            self.bus if self.options.remote else None,
+            self.scenario.rollout_model,
+            self.scenario.layout,
+            self.ccfg.horizon,
+            self.ccfg.dt,
+            self.pool_config,
+        )
+        self._cmd = self.bus.publisher(self.keys.cmd, Command)
+        self.bus.subscribe(self.keys.plan, Plan, self._on_plan)
+        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        self.bus.queryable(self.keys.controller_state, InfoRequest, ControllerState, self._on_info)
+        self._thread = threading.Thread(target=self._loop, name="m3p2i:control", daemon=True)
+        self._thread.start()
+
+    def teardown(self) -> None:
+        """Stop the control thread and release the pool."""
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self.pool is not None:
+            self.pool.close()
+
+    # -- inputs ---------------------------------------------------------------------
+    def _on_plan(self, plan: Plan) -> None:
+        with self._lock:
+            if self._plan is not None and plan.episode < self._plan.episode:
+                return
+            self._plan = plan
+
+    def _on_state(self, state: State) -> None:
+        with self._lock:
+            self._latest = state
+        self._wake.set()
+
+    def _take_state(self) -> State | None:
+        with self._lock:
+            state, self._latest = self._latest, None
+            return state
+
+    def _loop(self) -> None:
+        while not self.stop_event.is_set():
+            if not self._wake.wait(0.2):
+                continue
+            self._wake.clear()
+            if self.options.pace == "realtime":
+                delay = self._next_due - time.monotonic()
+                if delay > 0 and self.stop_event.wait(delay):
+                    return
+            state = self._take_state()
+            if state is None or self.stop_event.is_set():
+                continue
+            self._next_due = time.monotonic() + self.control_period
+            try:
+                self.iterate(state)
+            except Exception:
+                self.skipped += 1
+                self.log.exception("iteration at sim time %.3f failed", state.sim_time)
+
+    # -- one iteration ----------------------------------------------------------------
+    def _skills(self, alternatives: list[PlanAlternative]) -> tuple[Any, dict[str, CostSpec]]:
+        specs = [CostSpec(a.action, dict(a.params)) for a in alternatives]
+        keys = tuple(s.key for s in specs)
+        if keys != self._bound_keys or self._bound is None:
+            self._bound = self.scenario.skills(specs)
+            self._bound_keys = keys
+        return self._bound, {s.key: s for s in specs}
+
+    def _publish(self, state: State, ctrl: Array) -> None:
+        assert self._cmd is not None
+        self._cmd.put(
+            Command(
+                seq=self._cmd.next_seq(),
+                sim_time=state.sim_time,
+                robot=self.keys.robot,
+                episode=state.episode,
+                ctrl=ctrl,
+                for_sim_time=state.sim_time,
+            )
+        )
+
+    def iterate(self, state: State) -> Array | None:
+        """Run one iteration on ``state`` and publish its command; returns it (nu,)."""
+        assert self.pool is not None
+        if self._episode != state.episode:
+            if self._episode is not None:
+                self.log.info("episode %d -> %d: controller reset", self._episode, state.episode)
+                self.resets += 1
+            self.controller.reset()
+            self._episode = state.episode
+        with self._lock:
+            plan = self._plan
+        alternatives = list(plan.alternatives) if plan is not None else []
+        if plan is None or plan.status != "action" or not alternatives:
+            if self.options.idle_command == "zero":
+                zero = np.zeros(self.ccfg.nu)
+                self._publish(state, zero)
+                return zero
+            return None
+        t0 = time.perf_counter()
+        bound, specs = self._skills(alternatives)
+        state0 = self.scenario.rollout_state_from(state.qpos, state.qvel, state.sim_time)
+        env = env_from_extras(dict(state.extras), state.sim_time)
+        self.pool.bind(state0, env, bound.costs, specs, self.spec)
+        result = self.controller.step(bound.alternatives, self.pool)
+        command = result.command
+        if not np.all(np.isfinite(command)):
+            self.log.error("non-finite command %s replaced by zeros", command)
+            command = np.zeros(self.ccfg.nu)
+        self._publish(state, command)
+        now = time.perf_counter()
+        if self._last_iter_at is not None:
+            inst = 1.0 / max(now - self._last_iter_at, 1e-6)
+            self._rate_hz = inst if self._rate_hz == 0 else 0.8 * self._rate_hz + 0.2 * inst
+        self._last_iter_at = now
+        r = result.report
+        timings = {
+            "sampling": r.sampling_ms,
+            "rollout": r.rollout_ms,
+            "cost": r.cost_ms,
+            "update": r.update_ms,
+            "step": r.total_ms,
+            "iteration": (now - t0) * 1e3,
+            **self.pool.timings_ms(),
+        }
+        with self._lock:
+            self.iterations += 1
+            self._snapshot = _Snapshot(
+                state.episode, alternatives, r, timings, self._rate_hz, state.sim_time
+            )
+        return command
+
+    # -- introspection ----------------------------------------------------------------
+    def controller_state(self) -> ControllerState:
+        """The latest iteration's figures as a ``ControllerState``."""
+        with self._lock:
+            snap = self._snapshot
+        reps = snap.report.alternatives if snap.report is not None else []
+        alts = snap.alternatives if reps else []
+        return ControllerState(
+            sim_time=snap.sim_time,
+            robot=self.keys.robot,
+            episode=snap.episode,
+            alternatives=alts,
+            weight_shares=np.array([_finite(a.weight_share) for a in reps]),
+            best_costs=np.array([_finite(a.best_cost) for a in reps]),
+            eta=np.array([_finite(a.eta) for a in reps]),
+            beta=np.array([_finite(a.beta) for a in reps]),
+            timings_ms={k: _finite(v) for k, v in snap.timings.items()},
+            rate_hz=max(_finite(snap.rate_hz), 0.0),
+        )
+
+    def _on_info(self, request: InfoRequest) -> ControllerState:
+        return self.controller_state()
