@@ -84,7 +84,7 @@ def test_lockstep_one_period_per_command_and_republish(rig) -> None:
         last = states[-1]
         n = len(states)
         test.publish(KEYS.cmd, command(last, [1.0, 0.0, 0.0]))
-        assert wait_for(lambda n=n: len(states) > n and states[-1].sim_time > last.sim_time)
+        assert wait_for(lambda n=n, t=last.sim_time: len(states) > n and states[-1].sim_time > t)
         times.append(states[-1].sim_time)
     assert np.allclose(np.diff(times), 0.04, atol=1e-9)
     assert node.steps == 4
