@@ -16,9 +16,13 @@ reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
   fingertip gap over the full opening (0 closed, 1 open). The paper's pick
   is the gripper term alone; the reach term keeps the hand on the cube while
   the fingers close (otherwise the arm noise is free to drag it away).
-- prePlace = w_dist |p_A - P| + w_ori phi(A, B) + w_hold l, with the
-  pre-place point P = p_B + preplace_height z and the paper's symmetric phi;
-  the gripper term (ours) keeps the cube squeezed while it is carried.
+- prePlace = w_dist |p_A - P| + w_ori phi(A, B) + w_hold l
+  + w_lift a max(P_z + hover - z_A, 0), with the pre-place point
+  P = p_B + preplace_height z and the paper's symmetric phi; the gripper
+  term (ours) keeps the cube squeezed while it is carried; the lift term
+  (ours, a = horizontal distance to P over ``preplace_near``, clipped to 1)
+  carries cube A over cube B instead of along the straight line that
+  pushes it into B's side (the 0.16 s horizon cannot plan around B).
 - place = w_gripper (1 - l) + w_place |p_A - (p_B + cube_edge z)|: open the
   gripper with the cube kept on B.
 - collision (added to every action unless ``collision=False``):
@@ -72,13 +76,26 @@ class CostWeights(BaseModel):
 
     reach: float = Field(default=10.0, ge=0)
     tilt: float = Field(default=3.0, ge=0)
-    reach_offset: float = Field(default=0.005, description="reach target above cube A, m")
+    reach_offset: float = Field(default=-0.005, description="reach target above cube A, m")
+    reach_slow: float = Field(default=1.0, ge=0, description="weight of ee speed near the cube")
+    reach_hover: float = Field(default=5.0, ge=0, description="weight of the top approach")
+    reach_hover_height: float = Field(default=0.04, ge=0, description="m above the target")
+    reach_near: float = Field(default=0.03, gt=0, description="xy distance to descend, m")
+    reach_slow_scale: float = Field(default=0.05, gt=0, description="m")
     gripper: float = Field(default=10.0, ge=0)
-    pick_reach: float = Field(default=10.0, ge=0)
-    preplace_dist: float = Field(default=10.0, ge=0)
+    pick_reach: float = Field(default=30.0, ge=0)
+    pick_still: float = Field(default=5.0, ge=0, description="weight of ee speed while closing")
+    preplace_dist: float = Field(default=20.0, ge=0)
     preplace_ori: float = Field(default=15.0, ge=0)
     preplace_hold: float = Field(default=5.0, ge=0)
     preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
+    preplace_lift: float = Field(default=10.0, ge=0)
+    preplace_hover: float = Field(
+        default=0.03, ge=0, description="extra height over the pre-place point while away, m"
+    )
+    preplace_near: float = Field(
+        default=0.03, gt=0, description="horizontal distance below which A may descend, m"
+    )
     place: float = Field(default=10.0, ge=0)
     cube_edge: float = Field(default=0.05, gt=0)
     max_gap: float = Field(default=0.08, gt=0, description="fingertip gap fully open, m")
@@ -114,17 +131,43 @@ def _reach_target(traj: Trajectory, w: CostWeights) -> Array:
     return traj.s(SENSOR_CUBE_A_POS) + np.array([0.0, 0.0, w.reach_offset])
 
 
+def ee_speed(traj: Trajectory) -> Array:
+    """Grasp-point speed (K, T) in m/s by finite differences over the horizon
+    (step 0 repeats the speed of step 1)."""
+    ee = traj.s(SENSOR_EE_POS)
+    v = np.linalg.norm(np.diff(ee, axis=1), axis=-1) / traj.dt
+    return np.asarray(np.concatenate([v[:, :1], v], axis=1))
+
+
 def reach_cost(traj: Trajectory, env: EnvState, psi: float, w: CostWeights) -> Array:
-    """C_reach(ee, A, psi), (K, T): distance to the reach target plus |tilt cosine - psi|."""
+    """C_reach(ee, A, psi), (K, T): distance to the reach target plus |tilt cosine - psi|,
+    plus (ours) w_slow |v_ee| exp(-dist / slow_scale): arrive at rest, so that
+    the pick does not start with the hand still moving, and (ours, scaled by
+    psi: top grasps) psi w_hover a max(z_target + hover - z_ee, 0) with
+    a = xy distance over ``reach_near`` clipped to 1: come down only once
+    centred over the cube, or a finger pad lands on the cube's top."""
     dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
     cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), quat_z_axis(traj.s(SENSOR_CUBE_A_QUAT)))
-    return np.asarray(w.reach * dist + w.tilt * np.abs(cos - psi))
+    slow = ee_speed(traj) * np.exp(-dist / w.reach_slow_scale)
+    ee = traj.s(SENSOR_EE_POS)
+    target = _reach_target(traj, w)
+    away = np.clip(np.linalg.norm(ee[..., :2] - target[..., :2], axis=-1) / w.reach_near, 0, 1)
+    low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
+    return np.asarray(
+        w.reach * dist
+        + w.tilt * np.abs(cos - psi)
+        + w.reach_slow * slow
+        + psi * w.reach_hover * away * low
+    )
 
 
 def pick_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
-    """C_pick, (K, T): close the gripper while the grasp point stays at the reach target."""
+    """C_pick, (K, T): close the gripper while the grasp point stays, at rest, at the
+    reach target."""
     dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
-    return np.asarray(w.gripper * gripper_opening(traj, w) + w.pick_reach * dist)
+    return np.asarray(
+        w.gripper * gripper_opening(traj, w) + w.pick_reach * dist + w.pick_still * ee_speed(traj)
+    )
 
 
 def preplace_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
@@ -133,7 +176,16 @@ def preplace_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     dist = np.linalg.norm(traj.s(SENSOR_CUBE_A_POS) - target, axis=-1)
     ori = symmetric_orientation_error(traj.s(SENSOR_CUBE_A_QUAT), traj.s(SENSOR_CUBE_B_QUAT))
     hold = gripper_opening(traj, w)
-    return np.asarray(w.preplace_dist * dist + w.preplace_ori * ori + w.preplace_hold * hold)
+    a = traj.s(SENSOR_CUBE_A_POS)
+    d_xy = np.linalg.norm(a[..., :2] - target[..., :2], axis=-1)
+    away = np.clip(d_xy / w.preplace_near, 0, 1)
+    low = np.maximum(target[..., 2] + w.preplace_hover - a[..., 2], 0.0)
+    return np.asarray(
+        w.preplace_dist * dist
+        + w.preplace_ori * ori
+        + w.preplace_hold * hold
+        + w.preplace_lift * away * low
+    )
 
 
 def place_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:

@@ -5,7 +5,7 @@ convention):
 
 - ``reach``: ``|p_ee - p_A| < reach_threshold``;
 - ``hold``: the fingertip gap ``|p_left - p_right|`` lies in
-  ``(cube_edge - hold_delta, cube_edge + hold_delta)``;
+  ``(cube_edge - hold_delta, cube_edge + hold_open_margin)``;
 - ``preplace``: cube A within ``preplace_dist_threshold`` of the pre-place
   point ``p_B + preplace_height z`` and the symmetric orientation error
   ``phi(A, B)`` below ``ori_threshold``;
@@ -52,9 +52,14 @@ class ObserverConfig(BaseModel):
     cube_edge: float = Field(default=0.05, gt=0)
     reach_threshold: float = Field(default=0.02, gt=0)
     hold_delta: float = Field(default=0.006, gt=0)
+    hold_open_margin: float = Field(
+        default=0.002,
+        gt=0,
+        description="upper end of the hold band above cube_edge, m (fingers in contact)",
+    )
     preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
-    preplace_dist_threshold: float = Field(default=0.03, gt=0)
-    placed_dist_threshold: float = Field(default=0.015, gt=0)
+    preplace_dist_threshold: float = Field(default=0.015, gt=0)
+    placed_dist_threshold: float = Field(default=0.01, gt=0)
     ori_threshold: float = Field(default=0.03, gt=0)
     placed_requires_release: bool = True
 
@@ -71,10 +76,15 @@ def observe_reach(ee_pos: Array, cube_pos: Array, cfg: ObserverConfig | None = N
 
 
 def observe_hold(left: Array, right: Array, cfg: ObserverConfig | None = None) -> int:
-    """0 if the fingertip gap is within ``cube_edge +- hold_delta``, else 1 (paper eq.)."""
+    """0 if the fingertip gap is in ``(cube_edge - hold_delta, cube_edge + hold_open_margin)``.
+
+    The paper's band is symmetric (``+- delta``); its upper end is tightened
+    here so that "hold" starts when the pads touch the cube, not a few
+    millimetres before (carrying off then made the pads slide up the cube).
+    """
     cfg = cfg or ObserverConfig()
     gap = float(finger_gap(left, right))
-    ok = cfg.cube_edge - cfg.hold_delta < gap < cfg.cube_edge + cfg.hold_delta
+    ok = cfg.cube_edge - cfg.hold_delta < gap < cfg.cube_edge + cfg.hold_open_margin
     return 0 if ok else 1
 
 
