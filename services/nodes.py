@@ -152,20 +152,21 @@ def _autostart(value: str | None) -> AutoStart | None:
 def _bridge_config(ns: argparse.Namespace) -> BridgeConfig:
     _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", SIM_BRIDGES)
     auto = _autostart(getattr(ns, "autostart", None))
-    return _options(BridgeConfig, ns, _BRIDGE_FLAGS, autostart=auto)
+    config = _options(BridgeConfig, ns, _BRIDGE_FLAGS, autostart=auto)
+    if auto is not None:
+        bridge = SIM_BRIDGES[getattr(ns, "scenario", None) or "push-pull"]()
+        request = ResetRequest(scenario=bridge.scenario, case=auto.case, seed=auto.seed)
+        try:
+            bridge.start_for(request)
+        except BridgeError as exc:
+            raise NodeOptionError(f"--autostart: {exc}") from None
+    return config
 
 
 def make_bridge(bus: Bus, settings: BusSettings, ns: argparse.Namespace) -> BridgeNode:
     """A :class:`BridgeNode` over a simulated robot of ``--scenario``."""
     config = _bridge_config(ns)
     bridge = SIM_BRIDGES[getattr(ns, "scenario", None) or "push-pull"]()
-    auto = config.autostart
-    if auto is not None:
-        request = ResetRequest(scenario=bridge.scenario, case=auto.case, seed=auto.seed)
-        try:
-            bridge.start_for(request)
-        except BridgeError as exc:
-            raise NodeOptionError(f"--autostart: {exc}") from None
     return BridgeNode(
         bus, bridge, config, robot=settings.robot, service_id=settings.service_id, owns_bus=True
     )
