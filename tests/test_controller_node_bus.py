@@ -214,3 +214,20 @@ def test_controller_with_remote_worker_over_zenoh_router() -> None:
             node.shutdown()
             worker.shutdown()
             test_bus.close()
+
+
+def test_realtime_pacing_at_most_one_iteration_per_period() -> None:
+    net = MemoryNetwork()
+    client = net.bus("client")
+    cmds = Commands(client)
+    opts = ControllerOptions(threads=1, remote=False, pace="realtime")
+    with ControllerNode(net.bus("ctl"), robot="r1", options=opts, health_period=0) as node:
+        client.publish(KEYS.plan, plan())
+        time.sleep(0.05)
+        t0 = time.monotonic()
+        for i in range(40):  # 200 Hz states for 0.2 s
+            client.publish(KEYS.state, state(0.005 * (i + 1)))
+            time.sleep(0.005)
+        assert cmds.wait_for(0.2, timeout=3.0) is not None  # the newest state is served
+        elapsed = time.monotonic() - t0
+        assert 2 <= node.iterations <= 1 + elapsed / node.control_period + 1e-9
