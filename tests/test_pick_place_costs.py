@@ -124,7 +124,9 @@ def test_pick_place_and_preplace() -> None:
     )
     assert c[0, 0] == pytest.approx(0.0, abs=1e-9)
     assert c[1, 0] == pytest.approx(w.preplace_ori * (2 - 2 * math.cos(0.3)))
-    assert c[2, 0] == pytest.approx(w.preplace_dist * math.hypot(0.2, w.preplace_height))
+    # 0.2 m from the pre-place point: the lift term asks for the hover height too
+    lift = w.preplace_lift * (w.preplace_height + w.preplace_hover)
+    assert c[2, 0] == pytest.approx(w.preplace_dist * math.hypot(0.2, w.preplace_height) + lift)
 
 
 def test_collision_cost_follows_the_moving_stick() -> None:

@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ...services.m3p2i.config import ControllerConfig, SamplerConfig
 from ...services.m3p2i.controller import Alternative
 from ...services.m3p2i.rollout import get_state
-from ..base import Array, CostFn, CostSpec, EnvState, SensorLayout
+from ..base import Array, CostFn, CostSpec, EnvState
 from .arm import ARM_JOINTS, FINGER_JOINTS, ArmConfig
 from .cases import StartConfig, apply_start, start_configuration, stick_state
 from .costs import ENV_STICK_POS, ENV_STICK_VEL, CostWeights, build_cost

@@ -1,0 +1,104 @@
+"""``m3p2i bench speed`` for pick-place: controller iteration time against the physical limit.
+
+For the default pick-place config (N = 2 alternatives, reach top + side; K
+samples each; T steps) from the start state (``free``: the arm in the
+open) and from a state holding the cube (``holding``: fingers squeezing cube
+A, contacts active), it measures the median controller iteration
+(sampling, rollouts, costs, update) and, in the same run, the physical
+limit: the same rollouts by ``mujoco.rollout`` on one thread, no Python in
+the loop, divided by the number of threads.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ..scenarios.base import CostSpec
+from ..scenarios.pick_place.arm import FINGER_JOINTS
+from ..scenarios.pick_place.scenario import PickPlaceScenario, PickPlaceWorld
+from ..scenarios.pick_place.scene import CUBE_A
+from ..services.m3p2i.controller import M3P2I
+from ..services.m3p2i.evaluate import LocalEvaluator
+from ..services.m3p2i.rollout import RolloutBackend
+
+SPECS: tuple[CostSpec, ...] = (
+    CostSpec("reach", {"grasp": "top"}),
+    CostSpec("reach", {"grasp": "side"}),
+)
+
+
+def _holding(world: PickPlaceWorld) -> None:
+    """Put cube A between the fingers at the grasp point, fingers squeezing it."""
+    m, d = world.model, world.data
+    for j in FINGER_JOINTS:
+        d.qpos[m.joint(j).qposadr[0]] = 0.024
+    mujoco.mj_forward(m, d)
+    ee = world.ee_pos()
+    world.place_cube(CUBE_A, (float(ee[0]), float(ee[1])), float(ee[2]))
+    world.step(np.r_[np.zeros(7), -1.5, -1.5], 0.1)
+
+
+def measure_state(
+    scenario: PickPlaceScenario, world: PickPlaceWorld, iterations: int, nthread: int
+) -> dict[str, float]:
+    """Median iteration ms, limit ms and their ratio for one state."""
+    cc = scenario.cfg.controller
+    bound = scenario.skills(SPECS)
+    ctrl = M3P2I(cc, seed=0)
+    state0 = scenario.rollout_state(world)
+    env = world.env()
+    batch = len(SPECS) * cc.samples_per_alternative
+    iter_ms: list[float] = []
+    limit_ms: list[float] = []
+    with (
+        RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, nthread) as backend,
+        RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, 1) as single,
+    ):
+        evaluator = LocalEvaluator(backend, scenario.layout, state0, env, bound.costs)
+        for i in range(iterations + 5):
+            controls, _ = ctrl.sample(bound.alternatives)
+            t0 = time.perf_counter()
+            single.run(state0, controls)
+            t1 = time.perf_counter()
+            res = ctrl.step(bound.alternatives, evaluator)
+            t2 = time.perf_counter()
+            if i >= 5:
+                limit_ms.append((t1 - t0) * 1e3 / nthread)
+                iter_ms.append((t2 - t1) * 1e3)
+            if not np.isfinite(res.command).all():
+                raise RuntimeError("non-finite command in the speed benchmark")
+    it = float(np.median(iter_ms))
+    lim = float(np.median(limit_ms))
+    return {
+        "iteration_ms_median": round(it, 3),
+        "limit_ms": round(lim, 3),
+        "ratio_to_limit": round(it / lim, 3),
+        "hz": round(1000.0 / it, 2),
+    }
+
+
+def run_speed_pick_place(iterations: int = 100, nthread: int | None = None) -> dict[str, Any]:
+    """The benchmark's JSON document (see the module docstring)."""
+    n = nthread or os.cpu_count() or 1
+    scenario = PickPlaceScenario()
+    cc = scenario.cfg.controller
+    out: dict[str, Any] = {
+        "scenario": scenario.name,
+        "alternatives": len(SPECS),
+        "samples_per_alternative": cc.samples_per_alternative,
+        "horizon": cc.horizon,
+        "dt": cc.dt,
+        "rollout_timestep": float(scenario.rollout_model.opt.timestep),
+        "threads": n,
+    }
+    free = scenario.world(scenario.start("vanilla", None))
+    out["free"] = measure_state(scenario, free, iterations, n)
+    held = scenario.world(scenario.start("vanilla", None))
+    _holding(held)
+    out["holding"] = measure_state(scenario, held, iterations, n)
+    return out

@@ -1,0 +1,155 @@
+"""Pick-place bundle, plan source, disturbances, CLI checks and one seeded closed-loop episode."""
+
+from __future__ import annotations
+
+import argparse
+
+import mujoco
+import numpy as np
+import pytest
+from m3p2i_aip.cli.errors import UsageError
+from m3p2i_aip.cli.run_pick_place import add_args, check_args
+from m3p2i_aip.scenarios.base import CostSpec
+from m3p2i_aip.scenarios.pick_place.scenario import (
+    CASES,
+    PickPlaceScenario,
+    StickContacts,
+    gripper_bounds,
+)
+from m3p2i_aip.scenarios.pick_place.scene import CUBE_A, CUBE_B
+from m3p2i_aip.services.loop_pick_place import DisturbanceConfig, Disturber, run_pick_place
+from m3p2i_aip.services.m3p2i.rollout import state_slices
+from m3p2i_aip.services.plan_sources_pick_place import PickPlaceAipSource
+
+
+@pytest.fixture(scope="module")
+def scenario() -> PickPlaceScenario:
+    return PickPlaceScenario()
+
+
+def test_skills_pin_the_gripper_per_action(scenario: PickPlaceScenario) -> None:
+    specs = [CostSpec("reach", {"grasp": "top"}), CostSpec("reach", {"grasp": "side"})]
+    bound = scenario.skills(specs)
+    assert [a.key for a in bound.alternatives] == ["reach(grasp=top)", "reach(grasp=side)"]
+    g = scenario.cfg.gripper
+    for alt in bound.alternatives:
+        assert alt.u_min is not None and alt.u_max is not None
+        assert alt.u_min[7:] == alt.u_max[7:] == (g.open, g.open)
+        assert alt.u_min[:7] == tuple(scenario.cfg.controller.u_min[:7])
+    lo, hi = gripper_bounds("prePlace", scenario.cfg)
+    assert lo[7:] == hi[7:] == (g.close, g.close)
+    with pytest.raises(KeyError):
+        gripper_bounds("wave", scenario.cfg)
+
+
+def test_rollout_state_copies_the_world(scenario: PickPlaceScenario) -> None:
+    world = scenario.world(scenario.start("vanilla", 3))
+    world.step(np.r_[np.full(7, 0.3), 1.5, 1.5], 0.1)
+    state = scenario.rollout_state(world)
+    sl = state_slices(scenario.rollout_model)
+    np.testing.assert_allclose(state[sl["qpos"]], world.data.qpos)
+    np.testing.assert_allclose(state[sl["qvel"]], world.data.qvel)
+    assert state[sl["time"]][0] == pytest.approx(world.time)
+    assert world.time == pytest.approx(0.1)
+
+
+def test_cases_and_observation(scenario: PickPlaceScenario) -> None:
+    assert set(CASES) == {"vanilla", "reactive", "shelf", "table"}
+    r = scenario.start("reactive", 5)
+    v = scenario.start("vanilla", 5)
+    np.testing.assert_array_equal(r.cube_a, v.cube_a)
+    assert r.case == "reactive"
+    shelf = scenario.start("shelf", 5)
+    assert shelf.cube_a[2] > v.cube_a[2] + 0.05
+    with pytest.raises(ValueError, match="vanilla"):
+        scenario.start("kitchen", 0)
+    obs = scenario.observe(scenario.world(v))
+    assert obs == {"reach": 1, "hold": 1, "preplace": 1, "placed": 1}
+
+
+def test_stick_contacts_count_hits() -> None:
+    c = StickContacts()
+    for touching in (False, True, True, False, True):
+        c.record(touching)
+    assert (c.steps, c.hits) == (3, 2)
+
+
+def test_world_counts_a_stick_hit(scenario: PickPlaceScenario) -> None:
+    world = scenario.world(scenario.start("vanilla", None))
+    m, d = world.model, world.data
+    mocap = int(m.body("stick").mocapid[0])
+    hand = d.body("hand").xpos.copy()
+    assert not world.start.stick_moving
+    # put the stick through the hand: one world step sees the contact
+    m.body_pos[m.body("stick").id] = hand
+    d.mocap_pos[mocap] = hand
+    mujoco.mj_forward(m, d)
+    d.ctrl[:] = 0
+    mujoco.mj_step(m, d)
+    assert world._touching_stick()  # noqa: SLF001
+
+
+def test_plan_source_maps_alternatives() -> None:
+    src = PickPlaceAipSource()
+    start = {"reach": 1, "hold": 1, "preplace": 1, "placed": 1}
+    specs = src(0.0, start)
+    assert [s.key for s in specs] == ["reach(grasp=top)", "reach(grasp=side)"]
+    assert [s.key for s in src(0.5, {**start, "reach": 0})] == ["pick"]
+    assert [s.key for s in src(0.6, {**start, "reach": 0, "hold": 0})] == ["prePlace"]
+    assert [s.key for s in src(0.7, {**start, "hold": 0, "preplace": 0})] == ["place"]
+    assert src.runs == 4
+
+
+def test_disturber_moves_cube_a_when_the_gripper_is_near(scenario: PickPlaceScenario) -> None:
+    world = scenario.world(scenario.start("reactive", 2))
+    dist = Disturber(DisturbanceConfig(), seed=2, table_z=scenario.cfg.scene.table_cube_z)
+    obs = scenario.observe(world)
+    assert dist(world, obs) is None  # the gripper is far
+    a0 = world.cube_pose(CUBE_A)[:3]
+    ee = world.ee_pos()
+    world.place_cube(CUBE_A, (float(ee[0]), float(ee[1])), float(ee[2]))
+    assert dist(world, scenario.observe(world)) == "move_a_reaching"
+    a1 = world.cube_pose(CUBE_A)[:3]
+    b = world.cube_pose(CUBE_B)[:3]
+    assert np.linalg.norm(a1[:2] - a0[:2]) > 0.0
+    assert np.linalg.norm(a1[:2] - b[:2]) >= DisturbanceConfig().min_separation
+    assert a1[2] == pytest.approx(scenario.cfg.scene.table_cube_z)
+    dist.update_recovered({"reach": 0, "hold": 1, "preplace": 1, "placed": 1})
+    assert dist.events[0]["recovered"]
+
+
+def _args(**kw: object) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_args(p)
+    ns = p.parse_args([])
+    for k, v in kw.items():
+        setattr(ns, k, v)
+    return ns
+
+
+def test_cli_rejects_bad_input() -> None:
+    check_args(_args())
+    for kw, field in (
+        ({"case": "kitchen"}, "case"),
+        ({"timeout": 0.0}, "timeout"),
+        ({"seed": -1}, "seed"),
+        ({"threads": 0}, "threads"),
+    ):
+        with pytest.raises(UsageError) as err:
+            check_args(_args(**kw))
+        assert err.value.field == field
+
+
+def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
+    start = scenario.start("vanilla", 1)
+    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=1, timeout=15.0)
+    assert r.success, r.to_json()
+    assert r.grasp == "top"
+    assert r.pos_error < 0.01
+    assert r.collisions == 0
+    stages = [p["alternatives"][0]["action"] for p in r.plans]
+    assert stages[:4] == ["reach", "pick", "prePlace", "place"]
+    out = r.to_json()
+    for key in ("scenario", "success", "time", "pos_error", "collisions", "recoveries", "grasp"):
+        assert key in out
+    assert {"controller_hz_median", "plans", "config"} <= set(out)
