@@ -50,6 +50,21 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("scenario")
     plan.add_argument("--obs", action="append", default=[], metavar="KEY=VALUE")
 
+    serve = sub.add_parser("serve", help="run one service of the stack", add_help=False)
+    serve.add_argument("service", help="router|bridge|observer|aip|m3p2i|worker|disturbance")
+    serve.add_argument("rest", nargs=argparse.REMAINDER)
+
+    from .remote import add_remote_args
+    from .stack import add_up_args
+
+    up = sub.add_parser("up", help="the whole stack as local processes with an embedded router")
+    add_up_args(up)
+    st = sub.add_parser("status", help="list the live services of a stack (liveliness)")
+    add_remote_args(st)
+    q = sub.add_parser("query", help="print the planner's or controller's state as JSON")
+    q.add_argument("target", help="planner|controller")
+    add_remote_args(q)
+
     sch = sub.add_parser("schemas", help="wire-contract tools")
     ssub = sch.add_subparsers(dest="schemas", required=True)
     ex = ssub.add_parser("export", help="write JSON Schema for every message")
@@ -140,6 +155,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_bench(args)
         if args.command == "plan":
             return _cmd_plan(args)
+        if args.command == "serve":
+            from .serve import cmd_serve
+
+            return cmd_serve(args.service, args.rest)
+        if args.command == "up":
+            from .stack import cmd_up
+
+            return cmd_up(args)
+        if args.command == "status":
+            from .remote import cmd_status
+
+            return cmd_status(args)
+        if args.command == "query":
+            from .remote import cmd_query
+
+            return cmd_query(args)
         return _cmd_schemas(args)
     except UsageError as err:
         print(f"m3p2i: error: {err}", file=sys.stderr)

@@ -17,7 +17,7 @@ def _push_pull() -> Any:
 SCENARIOS["push-pull"] = _push_pull
 
 
-class UnknownScenario(KeyError):
+class UnknownScenarioError(KeyError):
     """Raised with the list of known scenario names."""
 
     def __init__(self, name: str) -> None:
@@ -37,5 +37,5 @@ def get_scenario(name: str) -> Any:
     try:
         factory = SCENARIOS[name]
     except KeyError:
-        raise UnknownScenario(name) from None
+        raise UnknownScenarioError(name) from None
     return factory()

@@ -1,0 +1,415 @@
+"""``m3p2i up``: the whole stack as local processes around an embedded router.
+
+The router runs inside this process, listening on ``--listen`` (default
+tcp/127.0.0.1:7447, multicast off); every service is a child process
+(``m3p2i serve <service> --mode client --connect <endpoint>``), so the stack
+on one machine is the same set of processes as in containers or across
+hosts. This process then acts as a client: it resets the bridge for each
+episode, follows states and observations, prints a status line and, with
+``--until-done``, exits after one episode with its result. Every child is
+stopped on exit, Ctrl-C or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from ..scenarios.push_pull.cases import CASES
+from ..scenarios.push_pull.observer import goal_errors
+from ..schemas import keys
+from ..schemas.messages import (
+    ControllerState,
+    InfoRequest,
+    Observation,
+    Plan,
+    ResetReply,
+    ResetRequest,
+    State,
+)
+from ..services.runtime import BusSettings, NoReplyError, Router, open_bus
+from .errors import UsageError
+
+log = logging.getLogger("m3p2i.up")
+
+SERVICES = ("bridge", "observer", "aip", "m3p2i", "disturbance")
+
+
+def add_up_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario name (push-pull)")
+    p.add_argument("--case", default="corner-corner", help="|".join(CASES))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint of the embedded router")
+    p.add_argument("--robot", default="robot0", help="robot namespace")
+    p.add_argument("--until-done", action="store_true", help="exit after one episode")
+    p.add_argument("--json", type=Path, help="write the (last) episode result here")
+    p.add_argument("--workers", type=int, default=0, help="remote rollout worker processes")
+    p.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
+    p.add_argument("--timeout", type=float, default=60.0, help="episode timeout, sim seconds")
+    p.add_argument(
+        "--episodes", type=int, default=0, help="stop after N episodes (0: until Ctrl-C)"
+    )
+    p.add_argument("--threads", type=int, default=None, help="controller's local rollout threads")
+    p.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for services")
+    p.add_argument("--quiet", action="store_true")
+
+
+@dataclass
+class EpisodeWatch:
+    """What the stack reported during one episode (filled by subscribers)."""
+
+    episode: int = -1
+    state: State | None = None
+    goal_reached: bool = False
+    plans: list[dict[str, Any]] = field(default_factory=list)
+    last_plan_keys: tuple[str, ...] = ()
+    seen: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    changed: threading.Event = field(default_factory=threading.Event)
+
+
+def child_command(service: str, endpoint: str, robot: str, extra: Sequence[str]) -> list[str]:
+    """The command line of one service process."""
+    return [
+        sys.executable,
+        "-m",
+        "m3p2i_aip.cli.main",
+        "serve",
+        service,
+        "--mode",
+        "client",
+        "--connect",
+        endpoint,
+        "--robot",
+        robot,
+        *extra,
+    ]
+
+
+class Stack:
+    """The child processes of one stack; stops them all on close."""
+
+    def __init__(self) -> None:
+        self.children: list[tuple[str, subprocess.Popen[bytes]]] = []
+
+    def spawn(self, name: str, cmd: list[str]) -> None:
+        env = dict(os.environ)
+        proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+        self.children.append((name, proc))
+        log.info("started %s (pid %d): %s", name, proc.pid, " ".join(cmd))
+
+    def dead(self) -> list[str]:
+        return [f"{n} (exit {p.returncode})" for n, p in self.children if p.poll() is not None]
+
+    def close(self, grace: float = 5.0) -> None:
+        for _, p in self.children:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for name, p in self.children:
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in %.0f s; killing it", name, grace)
+                p.kill()
+                p.wait(timeout=5)
+        self.children.clear()
+
+
+def _robot_keys(robot: str) -> keys.RobotKeys:
+    try:
+        return keys.RobotKeys(robot)
+    except ValueError as err:
+        raise UsageError("robot", str(err)) from None
+
+
+def _validate(args: argparse.Namespace) -> None:
+    from ..scenarios.registry import scenario_names
+
+    if args.scenario not in scenario_names():
+        raise UsageError(
+            "scenario", f"unknown scenario {args.scenario!r}; known: {', '.join(scenario_names())}"
+        )
+    if args.case not in CASES:
+        raise UsageError("case", f"unknown case {args.case!r}; known: {', '.join(CASES)}")
+    if args.workers < 0:
+        raise UsageError("workers", "must be >= 0")
+    if args.seed < 0:
+        raise UsageError("seed", "must be >= 0")
+    if not args.timeout > 0:
+        raise UsageError("timeout", "must be > 0 seconds")
+    if args.threads is not None and args.threads < 0:
+        raise UsageError("threads", "must be >= 0")
+    if args.episodes < 0:
+        raise UsageError("episodes", "must be >= 0")
+    if not args.listen.startswith(("tcp/", "tls/", "udp/", "quic/")):
+        raise UsageError(
+            "listen", f"expected an endpoint like tcp/127.0.0.1:7447, got {args.listen!r}"
+        )
+
+
+def _children(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+    ep, robot = args.listen, args.robot
+    lock = args.clock == "lockstep"
+    out = [
+        (
+            "bridge",
+            child_command(
+                "bridge",
+                ep,
+                robot,
+                ["--scenario", args.scenario, "--clock", args.clock, "--lockstep-wait", "0.5"],
+            ),
+        ),
+        ("observer", child_command("observer", ep, robot, ["--scenario", args.scenario])),
+        ("aip", child_command("aip", ep, robot, ["--scenario", args.scenario])),
+        ("disturbance", child_command("disturbance", ep, robot, [])),
+    ]
+    ctrl = ["--scenario", args.scenario, "--pace", "lockstep" if lock else "realtime"]
+    ctrl += ["--remote"] if args.workers > 0 else ["--no-remote"]
+    if args.threads is not None:
+        ctrl += ["--threads", str(args.threads)]
+    out.append(("m3p2i", child_command("m3p2i", ep, robot, ctrl)))
+    out.extend(
+        (f"worker{i}", child_command("worker", ep, robot, ["--id", f"w{i}", "--threads", "1"]))
+        for i in range(args.workers)
+    )
+    return out
+
+
+def _wait_for_services(bus: Any, args: argparse.Namespace, stack: Stack) -> None:
+    rk = _robot_keys(args.robot)
+    want = {rk.liveliness(s, "0") for s in SERVICES}
+    want |= {keys.worker_liveliness("default", f"w{i}") for i in range(args.workers)}
+    deadline = time.monotonic() + args.start_timeout
+    while True:
+        alive = set(bus.liveliness(keys.liveliness_all(), timeout=1.0))
+        missing = sorted(want - alive)
+        if not missing:
+            return
+        dead = stack.dead()
+        if dead:
+            raise RuntimeError(f"services exited during start: {', '.join(dead)}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(
+                f"services not up after {args.start_timeout:.0f} s: {', '.join(missing)}"
+            )
+        time.sleep(0.2)
+
+
+def _result(
+    args: argparse.Namespace, watch: EpisodeWatch, hz: list[float], wall: float
+) -> dict[str, Any]:
+    st = watch.state
+    if st is None:
+        raise RuntimeError("no state was received in the episode")
+    box = np.asarray(st.extras["box_pose"])
+    goal = np.asarray(st.extras["goal"])
+    err = goal_errors(box[:3], box[3:7], goal)
+    contacts = float(np.asarray(st.extras.get("contacts", np.zeros(1))).reshape(-1)[0])
+    return {
+        "scenario": args.scenario,
+        "success": watch.goal_reached,
+        "time": round(st.sim_time, 4),
+        "pos_error": round(err.pos, 5),
+        "ori_error": round(err.ori, 5),
+        "collisions": int(contacts > 0),
+        "controller_hz_median": round(float(np.median(hz)), 2) if hz else 0.0,
+        "alternatives_seen": list(watch.seen),
+        "plans": list(watch.plans),
+        "config": {
+            "case": args.case,
+            "seed": watch_seed(args),
+            "clock": args.clock,
+            "workers": args.workers,
+            "endpoint": args.listen,
+            "transport": "zenoh",
+            "wall_s": round(wall, 2),
+        },
+    }
+
+
+def watch_seed(args: argparse.Namespace) -> int:
+    return int(getattr(args, "_current_seed", args.seed))
+
+
+def run_episode(
+    bus: Any, args: argparse.Namespace, seed: int, stack: Stack | None
+) -> dict[str, Any]:
+    """Reset the bridge for (case, seed) and follow the episode to its end."""
+    rk = _robot_keys(args.robot)
+    args._current_seed = seed
+    reply = bus.get_one(
+        rk.bridge_reset,
+        ResetRequest(scenario=args.scenario, case=args.case, seed=seed),
+        ResetReply,
+        timeout=10.0,
+    )
+    if not reply.ok:
+        raise UsageError("reset", reply.error)
+    watch = EpisodeWatch(episode=reply.episode)
+
+    def on_state(msg: State) -> None:
+        if msg.episode == watch.episode:
+            with watch.lock:
+                watch.state = msg
+            watch.changed.set()
+
+    def on_obs(msg: Observation) -> None:
+        if msg.episode == watch.episode and msg.values.get("goal") == 0:
+            watch.goal_reached = True
+            watch.changed.set()
+
+    def on_plan(msg: Plan) -> None:
+        if msg.episode != watch.episode:
+            return
+        ks = tuple(f"{a.action}({a.params})" for a in msg.alternatives)
+        with watch.lock:
+            if ks != watch.last_plan_keys:
+                watch.last_plan_keys = ks
+                watch.plans.append(
+                    {
+                        "time": round(msg.sim_time, 4),
+                        "alternatives": [
+                            {"action": a.action, "params": a.params, "cost": a.cost}
+                            for a in msg.alternatives
+                        ],
+                    }
+                )
+                for a in msg.alternatives:
+                    if a.action not in watch.seen:
+                        watch.seen.append(a.action)
+
+    subs = [
+        bus.subscribe(rk.state, State, on_state, latest_only=True),
+        bus.subscribe(rk.observation, Observation, on_obs, latest_only=True),
+        bus.subscribe(rk.plan, Plan, on_plan),
+    ]
+    hz: list[float] = []
+    t_wall = time.monotonic()
+    next_status = t_wall
+    wall_limit = t_wall + 60.0 + 40.0 * args.timeout
+    try:
+        while True:
+            watch.changed.wait(0.2)
+            watch.changed.clear()
+            st = watch.state
+            if watch.goal_reached:
+                break
+            if st is not None and st.sim_time >= args.timeout - 1e-9:
+                break
+            if stack is not None and stack.dead():
+                raise RuntimeError(f"a service died: {', '.join(stack.dead())}")
+            now = time.monotonic()
+            if now > wall_limit:
+                raise RuntimeError(
+                    f"episode did not end within {wall_limit - t_wall:.0f} s of wall time"
+                )
+            if now >= next_status:
+                next_status = now + 1.0
+                try:
+                    cs = bus.get_one(
+                        rk.controller_state, InfoRequest(), ControllerState, timeout=0.5
+                    )
+                except NoReplyError:
+                    cs = None
+                if cs is not None and cs.rate_hz > 0:
+                    hz.append(cs.rate_hz)
+                if not args.quiet:
+                    print(_status_line(st, cs), flush=True)
+    finally:
+        for s in subs:
+            s.close()
+    # the state of the success observation (same sim time) is the last one held
+    return _result(args, watch, hz, time.monotonic() - t_wall)
+
+
+def _status_line(st: State | None, cs: ControllerState | None) -> str:
+    if st is None:
+        return "waiting for the first state ..."
+    box = np.asarray(st.extras["box_pose"])
+    goal = np.asarray(st.extras["goal"])
+    dist = float(np.linalg.norm(box[:2] - goal[:2]))
+    plan = "-"
+    shares = ""
+    rate = 0.0
+    if cs is not None:
+        plan = ",".join(a.action for a in cs.alternatives) or "-"
+        shares = " ".join(
+            f"{a.action}={w:.2f}" for a, w in zip(cs.alternatives, cs.weight_shares, strict=False)
+        )
+        rate = cs.rate_hz
+    return (
+        f"t={st.sim_time:6.2f}s plan=[{plan}] share[{shares}] dist={dist:.3f} m "
+        f"controller={rate:.1f} Hz"
+    )
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Start router and services, run episodes, stop everything."""
+    _validate(args)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    stack = Stack()
+    result: dict[str, Any] | None = None
+    try:
+        router_settings = BusSettings(mode="router", listen=[args.listen])
+        with Router(router_settings):
+            for name, cmd in _children(args):
+                stack.spawn(name, cmd)
+            client = BusSettings(
+                mode="client", connect=[args.listen], robot=args.robot, service_id="up"
+            )
+            with open_bus(client) as bus:
+                _wait_for_services(bus, args, stack)
+                if not args.quiet:
+                    print(
+                        f"stack up on {args.listen}: {', '.join(n for n, _ in stack.children)}",
+                        flush=True,
+                    )
+                seed = args.seed
+                done = 0
+                while not stop.is_set():
+                    result = run_episode(bus, args, seed, stack)
+                    done += 1
+                    print(
+                        f"result: {'SUCCESS' if result['success'] else 'FAIL'} "
+                        f"episode={done} seed={seed} "
+                        f"time={result['time']:.2f}s pos_error={result['pos_error']:.4f}m "
+                        f"ori_error={result['ori_error']:.4f} collisions={result['collisions']} "
+                        f"controller_hz_median={result['controller_hz_median']:.1f}",
+                        flush=True,
+                    )
+                    if args.json is not None:
+                        args.json.parent.mkdir(parents=True, exist_ok=True)
+                        args.json.write_text(json.dumps(result, indent=2))
+                    if args.until_done or (args.episodes and done >= args.episodes):
+                        break
+                    seed += 1
+    except KeyboardInterrupt:
+        print("stopping ...", file=sys.stderr, flush=True)
+    finally:
+        stack.close()
+        signal.signal(signal.SIGTERM, old_term)
+    if result is None:
+        return 1
+    return 0 if result["success"] else 1
