@@ -29,7 +29,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from ..scenarios.registry import UnknownScenario, scenario_names
+from ..scenarios.registry import UnknownScenarioError, scenario_names
 from ..schemas.keys import validate_name
 from .runtime.bus import Bus
 from .runtime.config import BusSettings
@@ -142,7 +142,7 @@ def make_controller(bus: Bus, settings: BusSettings, args: argparse.Namespace) -
             options=options,
             owns_bus=True,
         )
-    except UnknownScenario as exc:
+    except UnknownScenarioError as exc:
         raise NodeOptionError(f"--scenario: {exc}") from None
 
 

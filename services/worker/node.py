@@ -39,7 +39,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from ...scenarios.base import CostSpec, EnvState
-from ...scenarios.registry import UnknownScenario, get_scenario
+from ...scenarios.registry import UnknownScenarioError, get_scenario
 from ...schemas.keys import validate_name, worker_key, worker_liveliness
 from ...schemas.messages import RolloutRequest, RolloutResult
 from ..m3p2i.controller import Group
@@ -75,7 +75,7 @@ def build_scenario(spec: dict[str, Any]) -> Any:
         raise RequestRejectedError("scenario spec: 'config' must be an object")
     try:
         scenario = get_scenario(name)
-    except UnknownScenario as exc:
+    except UnknownScenarioError as exc:
         raise RequestRejectedError(f"scenario spec: {exc}") from None
     if config:
         try:
