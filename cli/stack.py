@@ -65,6 +65,13 @@ def add_up_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--threads", type=int, default=None, help="controller's local rollout threads")
     p.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for services")
+    p.add_argument(
+        "--skip",
+        action="append",
+        default=[],
+        metavar="SERVICE",
+        help="do not start SERVICE here (it joins from elsewhere, e.g. a robot's bridge)",
+    )
     p.add_argument("--quiet", action="store_true")
 
 
@@ -156,6 +163,9 @@ def _validate(args: argparse.Namespace) -> None:
         raise UsageError("threads", "must be >= 0")
     if args.episodes < 0:
         raise UsageError("episodes", "must be >= 0")
+    for name in args.skip:
+        if name not in SERVICES:
+            raise UsageError("skip", f"unknown service {name!r}; known: {', '.join(SERVICES)}")
     if not args.listen.startswith(("tcp/", "tls/", "udp/", "quic/")):
         raise UsageError(
             "listen", f"expected an endpoint like tcp/127.0.0.1:7447, got {args.listen!r}"
@@ -375,7 +385,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         router_settings = BusSettings(mode="router", listen=[args.listen])
         with Router(router_settings):
             for name, cmd in _children(args):
-                stack.spawn(name, cmd)
+                if name not in args.skip:
+                    stack.spawn(name, cmd)
             client = BusSettings(
                 mode="client", connect=[args.listen], robot=args.robot, service_id="up"
             )

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, Protocol, Self, TypeVar
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from ...schemas.codec import DEFAULT_MAX_PAYLOAD, DecodeError, decode, encode
 from ...schemas.keys import validate_key_expr
@@ -307,6 +307,19 @@ class PendingReplies(Generic[Rep]):
         return Reply(key=raw.key, value=value)
 
 
+def _default_request(model: type[Req]) -> Req:
+    """The request of a query without payload: the model's defaults, if it has them.
+
+    Lets independent clients (``zenoh get`` of zenoh-cli, a bridge in another
+    language) ask for ``planner/state`` and the like without our codec; a
+    request type with required fields still rejects an empty query.
+    """
+    try:
+        return model()
+    except ValidationError:
+        raise DecodeError(f"{model.__name__}: query carries no payload") from None
+
+
 class Bus(ABC):
     """Typed publish/subscribe, query/reply and liveliness over one transport.
 
@@ -420,9 +433,10 @@ class Bus(ABC):
 
         def process(query: RawQuery) -> None:
             try:
-                if query.payload is None:
-                    raise DecodeError(f"{request_model.__name__}: query carries no payload")
-                request = decode(query.payload, request_model, max_payload=self.max_payload)
+                if query.payload is None or not query.payload:
+                    request = _default_request(request_model)
+                else:
+                    request = decode(query.payload, request_model, max_payload=self.max_payload)
             except DecodeError as exc:
                 self._reject(key, query.key_expr, exc)
                 query.fail(str(exc))
