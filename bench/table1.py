@@ -19,10 +19,12 @@ from ..scenarios.push_pull.scenario import PushPullConfig, PushPullScenario
 from ..services.loop import EpisodeResult, run_push_pull
 from ..services.m3p2i.rollout import RolloutBackend
 from ..services.plan_sources import AipSource, FixedSkills
+from .stack_runner import StackRunner
 
 log = logging.getLogger("m3p2i.bench.table1")
 
 SKILLS = ("push", "pull", "multi", "aip")
+TRANSPORTS = ("zenoh", "inprocess")
 
 PAPER = {
     ("middle-corner", "push"): ("0.1061 (0.0212)", "0.0198 (0.0217)", "6.2058 (6.8084)"),
@@ -95,8 +97,16 @@ def run_table1(
     skills: tuple[str, ...] = SKILLS,
     timeout: float = 60.0,
     nthread: int | None = None,
+    transport: str = "zenoh",
 ) -> list[dict[str, Any]]:
-    """Run the table and write ``out/results.json`` and ``out/results.md``."""
+    """Run the table and write ``out/results.json`` and ``out/results.md``.
+
+    transport ``inprocess``: the closed loop of services/loop.py in this
+    process; ``zenoh``: the services as processes over a router in lock-step
+    (bench/stack_runner.py).
+    """
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport: unknown {transport!r}; known: {', '.join(TRANSPORTS)}")
     base = PushPullConfig()
     cfg = PushPullConfig.model_validate(
         {**base.model_dump(), "observer": {**base.observer.model_dump(), "delta": delta}}
@@ -106,23 +116,32 @@ def run_table1(
     rows: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
     trials_log: list[dict[str, Any]] = []
-    with RolloutBackend(
-        scenario.rollout_model, cc.horizon, cc.dt, 2 * cc.samples_per_alternative, nthread
-    ) as backend:
+    runner: StackRunner | None = None
+    backend: RolloutBackend | None = None
+    if transport == "zenoh":
+        runner = StackRunner(delta, timeout)
+    else:
+        batch = 2 * cc.samples_per_alternative
+        backend = RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, nthread)
+    try:
         for case in cases:
             for skill in skills:
                 results: list[EpisodeResult] = []
                 for i in range(trials):
-                    start = make_start(cfg.arena, case, i)
-                    source: FixedSkills | AipSource
-                    if skill == "aip":
-                        source = AipSource(start.goal)
-                    else:
-                        source = FixedSkills(scenario.specs_for(skill, np.asarray(start.goal)))
                     t0 = time.perf_counter()
-                    r = run_push_pull(
-                        scenario, start, source, seed=i, timeout=timeout, backend=backend
-                    )
+                    if runner is not None:
+                        r = runner.run(case, skill, i)
+                    else:
+                        assert backend is not None
+                        start = make_start(cfg.arena, case, i)
+                        source: FixedSkills | AipSource
+                        if skill == "aip":
+                            source = AipSource(start.goal)
+                        else:
+                            source = FixedSkills(scenario.specs_for(skill, np.asarray(start.goal)))
+                        r = run_push_pull(
+                            scenario, start, source, seed=i, timeout=timeout, backend=backend
+                        )
                     results.append(r)
                     trials_log.append(
                         {"case": case, "skill": skill, "seed": i, **r.to_json(), "config": {}}
@@ -136,9 +155,14 @@ def run_table1(
                     )
                 rows.append(summarize(case, skill, results))
                 (out / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
+    finally:
+        if runner is not None:
+            runner.close()
+        if backend is not None:
+            backend.close()
     (out / "results.json").write_text(
-        json.dumps({"rows": rows, "delta": delta, "transport": "inprocess"}, indent=2)
+        json.dumps({"rows": rows, "delta": delta, "transport": transport}, indent=2)
     )
     (out / "trials.json").write_text(json.dumps(trials_log, indent=1))
-    (out / "results.md").write_text(to_markdown(rows, delta, "inprocess"))
+    (out / "results.md").write_text(to_markdown(rows, delta, transport))
     return rows

@@ -41,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     t1.add_argument("--skills", default="push,pull,multi,aip")
     t1.add_argument("--timeout", type=float, default=60.0)
     t1.add_argument("--threads", type=int, default=None)
+    t1.add_argument("--transport", default="zenoh", help="zenoh|inprocess")
     sp = bsub.add_parser("speed", help="controller rate against the physical limit")
     sp.add_argument("--json", type=Path)
     sp.add_argument("--iterations", type=int, default=100)
@@ -74,7 +75,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.bench == "table1":
-        from ..bench.table1 import SKILLS, run_table1
+        from ..bench.table1 import SKILLS, TRANSPORTS, run_table1
         from ..scenarios.push_pull.cases import CASES
 
         if args.trials < 1:
@@ -89,6 +90,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         for s in skills:
             if s not in SKILLS:
                 raise UsageError("skills", f"unknown skill {s!r}; known: {', '.join(SKILLS)}")
+        if args.transport not in TRANSPORTS:
+            raise UsageError(
+                "transport", f"unknown transport {args.transport!r}; known: {', '.join(TRANSPORTS)}"
+            )
         rows = run_table1(
             args.trials,
             args.delta,
@@ -97,6 +102,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             skills=skills,
             timeout=args.timeout,
             nthread=args.threads,
+            transport=args.transport,
         )
         print((args.out / "results.md").read_text())
         return 0 if rows else 1

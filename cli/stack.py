@@ -81,6 +81,8 @@ class EpisodeWatch:
 
     episode: int = -1
     state: State | None = None
+    final: State | None = None
+    recent: dict[float, State] = field(default_factory=dict)
     goal_reached: bool = False
     plans: list[dict[str, Any]] = field(default_factory=list)
     last_plan_keys: tuple[str, ...] = ()
@@ -224,7 +226,7 @@ def _wait_for_services(bus: Any, args: argparse.Namespace, stack: Stack) -> None
 def _result(
     args: argparse.Namespace, watch: EpisodeWatch, hz: list[float], wall: float
 ) -> dict[str, Any]:
-    st = watch.state
+    st = watch.final if watch.final is not None else watch.state
     if st is None:
         raise RuntimeError("no state was received in the episode")
     box = np.asarray(st.extras["box_pose"])
@@ -277,10 +279,16 @@ def run_episode(
         if msg.episode == watch.episode:
             with watch.lock:
                 watch.state = msg
+                watch.recent[round(msg.sim_time, 6)] = msg
+                if len(watch.recent) > 64:
+                    del watch.recent[min(watch.recent)]
             watch.changed.set()
 
     def on_obs(msg: Observation) -> None:
-        if msg.episode == watch.episode and msg.values.get("goal") == 0:
+        if msg.episode == watch.episode and msg.values.get("goal") == 0 and not watch.goal_reached:
+            with watch.lock:
+                # the episode ends at the state that was observed at the goal
+                watch.final = watch.recent.get(round(msg.sim_time, 6), watch.state)
             watch.goal_reached = True
             watch.changed.set()
 

@@ -18,8 +18,20 @@ def test_speed_smoke():
         assert row["ratio_to_limit"] > 0.5  # a controller cannot beat its own rollouts by 2x
 
 
-def test_table1_smoke(tmp_path):
-    rows = run_table1(1, 0.15, tmp_path, cases=("middle-corner",), skills=("multi",), timeout=20.0)
+import pytest
+
+
+@pytest.mark.parametrize("transport", ["inprocess", "zenoh"])
+def test_table1_smoke(tmp_path, transport):
+    rows = run_table1(
+        1,
+        0.15,
+        tmp_path,
+        cases=("middle-corner",),
+        skills=("multi",),
+        timeout=20.0,
+        transport=transport,
+    )
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["rows"] == rows and len(rows) == 1
     row = rows[0]
@@ -39,3 +51,4 @@ def test_table1_smoke(tmp_path):
     }
     assert row["success_rate"] == 1.0
     assert "| middle-corner | multi |" in (tmp_path / "results.md").read_text()
+    assert doc["transport"] == transport

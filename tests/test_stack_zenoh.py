@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from m3p2i_aip.schemas import keys
 from m3p2i_aip.schemas.codec import decode, encode
 from m3p2i_aip.schemas.messages import Command, Health, PlannerState, RolloutRequest, State
 from m3p2i_aip.services.runtime import BusSettings, open_bus
+
 from tests.netns import free_tcp_port, netns_unavailable, veth_namespace
 
 M3P2I = [sys.executable, "-m", "m3p2i_aip.cli.main"]

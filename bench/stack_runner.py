@@ -1,0 +1,144 @@
+"""Episodes of the distributed stack for the benchmarks (``--transport zenoh``).
+
+One router in this process and the services as child processes in
+lock-step (bridge, observer, m3p2i, disturbance; the AIP only while the
+``aip`` skill is benchmarked). For a fixed skill this process publishes the
+plan itself, as the AIP would, with the fixed alternatives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+from ..cli.stack import Stack, child_command, run_episode
+from ..schemas import keys
+from ..schemas.messages import Plan, PlanAlternative, State
+from ..services.loop import EpisodeResult
+from ..services.runtime import BusSettings, Router, open_bus
+from .netutil import free_loopback_endpoint
+
+FIXED = {"push": ("push",), "pull": ("pull",), "multi": ("push", "pull")}
+
+
+class StackRunner:
+    """A running stack that runs one benchmark episode at a time."""
+
+    def __init__(self, delta: float, timeout: float, robot: str = "robot0") -> None:
+        self.endpoint = free_loopback_endpoint()
+        self.robot = robot
+        self.rk = keys.RobotKeys(robot)
+        self.timeout = timeout
+        self.router = Router(BusSettings(mode="router", listen=[self.endpoint])).start()
+        self.stack = Stack()
+        self.aip: Stack | None = None
+        ep = self.endpoint
+        for name, extra in (
+            (
+                "bridge",
+                ["--scenario", "push-pull", "--clock", "lockstep", "--lockstep-wait", "0.5"],
+            ),
+            ("observer", ["--scenario", "push-pull", "--delta", str(delta)]),
+            ("m3p2i", ["--scenario", "push-pull", "--pace", "lockstep", "--no-remote"]),
+            ("disturbance", []),
+        ):
+            self.stack.spawn(
+                name, child_command(name, ep, robot, [*extra, "--log-level", "WARNING"])
+            )
+        self.bus = open_bus(
+            BusSettings(mode="client", connect=[ep], robot=robot, service_id="bench")
+        )
+        self._wait(
+            {self.rk.liveliness(s, "0") for s in ("bridge", "observer", "m3p2i", "disturbance")}
+        )
+        self._plan_pub = self.bus.publisher(self.rk.plan, Plan)
+
+    def _wait(self, want: set[str], timeout: float = 90.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not want <= set(self.bus.liveliness(keys.liveliness_all(), timeout=1.0)):
+            if self.stack.dead():
+                raise RuntimeError(f"services exited: {', '.join(self.stack.dead())}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"services not up after {timeout:.0f} s")
+            time.sleep(0.2)
+
+    def _use_aip(self, on: bool) -> None:
+        if on and self.aip is None:
+            self.aip = Stack()
+            args = ["--scenario", "push-pull", "--log-level", "WARNING"]
+            self.aip.spawn("aip", child_command("aip", self.endpoint, self.robot, args))
+            self._wait({self.rk.liveliness("aip", "0")})
+        elif not on and self.aip is not None:
+            self.aip.close()
+            self.aip = None
+
+    def run(self, case: str, skill: str, seed: int) -> EpisodeResult:
+        """One lock-step episode of ``case`` with ``skill`` and start ``seed``."""
+        self._use_aip(skill == "aip")
+        args = argparse.Namespace(
+            scenario="push-pull", case=case, timeout=self.timeout, quiet=True, robot=self.robot,
+            clock="lockstep", workers=0, listen=self.endpoint, seed=seed,
+        )  # fmt: skip
+        stop = threading.Event()
+        publisher: threading.Thread | None = None
+        if skill != "aip":
+            publisher = threading.Thread(
+                target=self._publish_fixed, args=(skill, stop), daemon=True
+            )
+            publisher.start()
+        try:
+            doc = run_episode(self.bus, args, seed, self.stack)
+        finally:
+            stop.set()
+            if publisher is not None:
+                publisher.join(timeout=5)
+        return EpisodeResult(
+            scenario=doc["scenario"],
+            success=doc["success"],
+            time=doc["time"],
+            pos_error=doc["pos_error"],
+            ori_error=doc["ori_error"],
+            collisions=doc["collisions"],
+            controller_hz_median=doc["controller_hz_median"],
+            alternatives_seen=doc["alternatives_seen"],
+            config=doc["config"],
+            plans=doc["plans"],
+        )
+
+    def _publish_fixed(self, skill: str, stop: threading.Event) -> None:
+        """Publish the fixed plan for the current episode until ``stop`` (every 0.2 s)."""
+        latest: dict[str, State] = {}
+        sub = self.bus.subscribe(
+            self.rk.state, State, lambda s: latest.__setitem__("s", s), latest_only=True
+        )
+        try:
+            while not stop.wait(0.2):
+                st = latest.get("s")
+                if st is None:
+                    continue
+                goal = [float(x) for x in st.extras["goal"][:2]]
+                alts = [
+                    PlanAlternative(action=a, params={"obj": "box", "goal": goal}, cost=a)
+                    for a in FIXED[skill]
+                ]
+                self._plan_pub.put(
+                    Plan(
+                        robot=self.robot,
+                        episode=st.episode,
+                        status="action",
+                        alternatives=alts,
+                        sim_time=st.sim_time,
+                    )
+                )
+        finally:
+            sub.close()
+
+    def close(self) -> None:
+        self._use_aip(False)
+        self.bus.close()
+        self.stack.close()
+        self.router.close()
+
+
+__all__ = ["FIXED", "StackRunner"]
