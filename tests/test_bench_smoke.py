@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from m3p2i_aip.bench.speed import run_speed
 from m3p2i_aip.bench.table1 import run_table1
 
@@ -16,9 +17,6 @@ def test_speed_smoke():
         assert set(row) == {"iteration_ms_median", "limit_ms", "ratio_to_limit", "hz"}
         assert row["iteration_ms_median"] > 0 and row["limit_ms"] > 0
         assert row["ratio_to_limit"] > 0.5  # a controller cannot beat its own rollouts by 2x
-
-
-import pytest
 
 
 @pytest.mark.parametrize("transport", ["inprocess", "zenoh"])

@@ -52,14 +52,25 @@ def _wait_alive(bus, n: int, timeout: float = 90.0) -> list[str]:
 
 
 def _garbage(rk: keys.RobotKeys) -> list[tuple[str, bytes]]:
-    state = State(robot="robot0", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8))
+    state = State(
+        robot="robot0", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8)
+    )
     wrong_version = encode(state).replace(b"\xaeschema_version\x01", b"\xaeschema_version\x63")
     nan_cmd = encode(Command(robot="robot0", episode=1, ctrl=np.zeros(3), for_sim_time=0.0))
     nan_cmd = nan_cmd.replace(np.zeros(3).tobytes(), np.full(3, np.nan).tobytes())
-    huge = encode(State(robot="robot0", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8)))
+    huge = encode(
+        State(robot="robot0", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8))
+    )
     huge = huge.replace(np.zeros(9).tobytes(), np.zeros(9).tobytes() + b"\0" * 8 * 5_000_000)
     rng = np.random.default_rng(0)
-    payloads = [rng.bytes(64), b"\xc1", encode(Health(service="x", id="0", status="ok")), wrong_version, nan_cmd, huge]
+    payloads = [
+        rng.bytes(64),
+        b"\xc1",
+        encode(Health(service="x", id="0", status="ok")),
+        wrong_version,
+        nan_cmd,
+        huge,
+    ]
     topics = [rk.state, rk.cmd, rk.observation, rk.plan, rk.disturbance]
     return [(t, p) for t in topics for p in payloads]
 
@@ -87,7 +98,12 @@ def test_stack_up_interop_and_bad_payloads(tmp_path):
             bus.subscribe(rk.health_all, Health, lambda h: health.__setitem__(h.service, h))
             for key, payload in _garbage(rk):
                 bus.put_bytes(key, payload)
-            for key in (rk.bridge_reset, rk.planner_state, rk.controller_state, rk.disturbance_inject):
+            for key in (
+                rk.bridge_reset,
+                rk.planner_state,
+                rk.controller_state,
+                rk.disturbance_inject,
+            ):
                 replies = bus.get_async(key, RolloutRequest.model_construct(), Health, timeout=2.0)
                 del replies
             # an independent client: zenoh-cli lists the tokens and fetches the planner state
@@ -96,8 +112,14 @@ def test_stack_up_interop_and_bad_payloads(tmp_path):
                 [ZENOH_CLI, "--mode", "client", "--connect", endpoint, "liveliness", "get", "-k", "@m3p2i/**"],
                 capture_output=True, text=True, timeout=60, env=env,
             )  # fmt: skip
-            listed = {json.loads(line)["key"] for line in live.stdout.splitlines() if line.startswith("{")}
-            assert {"@m3p2i/robot0/bridge/0", "@m3p2i/robot0/aip/0", "@m3p2i/robot0/m3p2i/0"} <= listed, live
+            listed = {
+                json.loads(line)["key"] for line in live.stdout.splitlines() if line.startswith("{")
+            }
+            assert {
+                "@m3p2i/robot0/bridge/0",
+                "@m3p2i/robot0/aip/0",
+                "@m3p2i/robot0/m3p2i/0",
+            } <= listed, live
             got = subprocess.run(
                 [ZENOH_CLI, "--mode", "client", "--connect", endpoint, "get", "-s", rk.planner_state,
                  "--decoder", "base64"],
@@ -136,7 +158,9 @@ def test_bridge_in_its_own_network_namespace(tmp_path):
             [*M3P2I, "serve", "bridge", "--mode", "client", "--connect", endpoint, "--scenario",
              "push-pull", "--clock", "lockstep", "--lockstep-wait", "0.5", "--log-level", "WARNING"]
         )  # fmt: skip
-        bridge = subprocess.Popen(bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        bridge = subprocess.Popen(
+            bridge_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
         try:
             out = _finish(proc, 400)
         finally:
