@@ -47,6 +47,10 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--iterations", type=int, default=100)
     sp.add_argument("--threads", type=int, default=None)
 
+    tr = bsub.add_parser("transport", help="hop latencies and stack rate over Zenoh on loopback")
+    tr.add_argument("--json", type=Path)
+    tr.add_argument("--count", type=int, default=500, help="messages per type")
+
     plan = sub.add_parser("plan", help="the AIP's answer to a symbolic observation, as JSON")
     plan.add_argument("scenario")
     plan.add_argument("--obs", action="append", default=[], metavar="KEY=VALUE")
@@ -106,16 +110,26 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         )
         print((args.out / "results.md").read_text())
         return 0 if rows else 1
+    if args.bench == "transport":
+        from ..bench.transport import run_transport
+
+        if args.count < 10:
+            raise UsageError("count", "must be >= 10")
+        return _emit(run_transport(args.count), args.json)
     from ..bench.speed import run_speed
 
     if args.iterations < 1:
         raise UsageError("iterations", "must be >= 1")
-    doc = run_speed(args.iterations, args.threads)
+    return _emit(run_speed(args.iterations, args.threads), args.json)
+
+
+def _emit(doc: dict[str, object], path: Path | None) -> int:
+    """Print a benchmark's JSON document and write it to ``path`` if given."""
     text = json.dumps(doc, indent=2)
     print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
     return 0
 
 

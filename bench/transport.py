@@ -1,0 +1,204 @@
+"""``m3p2i bench transport``: what the distributed stack costs on loopback.
+
+1. Per-hop latency of each message type through the router: a publisher
+   process sends State, Command, Observation and Plan messages (the stack's
+   own models and codec) at 100 Hz; this process subscribes through the
+   runtime (decode + validation + handler thread, as every service does) and
+   takes the one-way latency from the message's wall time (one host, one
+   clock).
+2. The stack in lock-step: one push-pull episode; per control step the
+   state -> observation hop (observer) and the state -> command hop
+   (controller, which includes its own iteration; the iteration time it
+   reports is subtracted to give the transport overhead).
+3. The controller rate in the stack (control steps per wall second) against
+   the same episode in-process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from ..schemas.messages import (
+    Command,
+    ControllerState,
+    InfoRequest,
+    Message,
+    Observation,
+    Plan,
+    PlanAlternative,
+    State,
+)
+from ..services.runtime import BusSettings, Publisher, Router, open_bus
+from .netutil import free_loopback_endpoint
+
+SAMPLES = {
+    "state": lambda: State(
+        robot="robot0", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8),
+        extras={"goal": np.zeros(2), "box_pose": np.zeros(7), "dyn_pos": np.zeros(2),
+                "dyn_vel": np.zeros(2)},
+    ),
+    "command": lambda: Command(robot="robot0", episode=1, ctrl=np.zeros(3), for_sim_time=0.0),
+    "observation": lambda: Observation(robot="robot0", episode=1, values={"goal": 1}),
+    "plan": lambda: Plan(
+        robot="robot0", episode=1, status="action",
+        alternatives=[PlanAlternative(action=a, params={"obj": "box", "goal": [1.0, 2.0]}, cost=a)
+                      for a in ("push", "pull")],
+    ),
+}  # fmt: skip
+MODELS: dict[str, type[Message]] = {
+    "state": State,
+    "command": Command,
+    "observation": Observation,
+    "plan": Plan,
+}
+
+
+def _pct(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values)
+    return {
+        "p50_ms": round(float(np.percentile(a, 50)), 3),
+        "p99_ms": round(float(np.percentile(a, 99)), 3),
+        "n": len(values),
+    }
+
+
+def publish_main(argv: list[str]) -> int:
+    """The publisher process: ``--connect EP --kind K --count N --rate HZ``."""
+    p = argparse.ArgumentParser()
+    p.add_argument("--connect", required=True)
+    p.add_argument("--kind", required=True, choices=sorted(SAMPLES))
+    p.add_argument("--count", type=int, default=500)
+    p.add_argument("--rate", type=float, default=100.0)
+    a = p.parse_args(argv)
+    with open_bus(BusSettings(mode="client", connect=[a.connect], service_id="pub")) as bus:
+        pub: Publisher[Message] = bus.publisher(f"m3p2i/bench/{a.kind}", MODELS[a.kind])
+        time.sleep(1.0)  # let the subscriber's interest propagate
+        period = 1.0 / a.rate
+        nxt = time.perf_counter()
+        for _ in range(a.count):
+            msg = SAMPLES[a.kind]().model_copy(update={"wall_time": time.time()})
+            pub.put(msg)
+            nxt += period
+            time.sleep(max(0.0, nxt - time.perf_counter()))
+        time.sleep(0.5)
+    return 0
+
+
+def measure_hops(count: int = 500) -> dict[str, Any]:
+    """One-way latency per message type, publisher process -> router -> this process."""
+    endpoint = free_loopback_endpoint()
+    out: dict[str, Any] = {}
+    with (
+        Router(BusSettings(mode="router", listen=[endpoint])),
+        open_bus(BusSettings(mode="client", connect=[endpoint], service_id="bench")) as bus,
+    ):
+        for kind, model in MODELS.items():
+            lat: list[float] = []
+
+            def on_msg(m: Message, lat: list[float] = lat) -> None:
+                lat.append((time.time() - m.wall_time) * 1e3)
+
+            bus.subscribe(f"m3p2i/bench/{kind}", model, on_msg)
+            cmd = [sys.executable, "-m", "m3p2i_aip.bench.transport", "--connect", endpoint,
+                   "--kind", kind, "--count", str(count)]  # fmt: skip
+            subprocess.run(cmd, check=True, timeout=60 + count / 50)
+            out[kind] = _pct(lat) if lat else {"n": 0}
+    return out
+
+
+def measure_stack(seed: int = 0, case: str = "middle-corner") -> dict[str, Any]:
+    """Hops and controller rate in one lock-step episode of the stack, and in-process."""
+    from ..scenarios.push_pull.cases import make_start
+    from ..scenarios.push_pull.scenario import PushPullScenario
+    from ..services.loop import run_push_pull
+    from ..services.plan_sources import AipSource
+    from .stack_runner import StackRunner
+
+    runner = StackRunner(0.15, 60.0)
+    rk = runner.rk
+    recv_state: dict[float, float] = {}
+    obs_hop: list[float] = []
+    cmd_hop: list[float] = []
+    iters: list[float] = []
+    lock = threading.Lock()
+
+    def on_state(m: State) -> None:
+        with lock:
+            recv_state.setdefault(round(m.sim_time, 6), m.wall_time)
+
+    def on_obs(m: Observation) -> None:
+        t0 = recv_state.get(round(m.sim_time, 6))
+        if t0 is not None:
+            obs_hop.append((m.wall_time - t0) * 1e3)
+
+    def on_cmd(m: Command) -> None:
+        t0 = recv_state.get(round(m.for_sim_time, 6))
+        if t0 is not None:
+            cmd_hop.append((time.time() - t0) * 1e3)
+
+    subs = [
+        runner.bus.subscribe(rk.state, State, on_state),
+        runner.bus.subscribe(rk.observation, Observation, on_obs),
+        runner.bus.subscribe(rk.cmd, Command, on_cmd),
+    ]
+    stop = threading.Event()
+
+    def poll() -> None:
+        while not stop.wait(0.5):
+            try:
+                cs = runner.bus.get_one(
+                    rk.controller_state, InfoRequest(), ControllerState, timeout=0.4
+                )
+            except Exception:
+                continue
+            if "iteration" in cs.timings_ms:
+                iters.append(cs.timings_ms["iteration"])
+
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
+    try:
+        t0 = time.perf_counter()
+        res = runner.run(case, "aip", seed)
+        stack_wall = time.perf_counter() - t0
+    finally:
+        stop.set()
+        poller.join(timeout=5)
+        for s in subs:
+            s.close()
+        runner.close()
+    steps = res.time / 0.04
+    scenario = PushPullScenario()
+    start = make_start(scenario.cfg.arena, case, seed)
+    t0 = time.perf_counter()
+    ref = run_push_pull(scenario, start, AipSource(start.goal), seed=seed, timeout=60.0)
+    inproc_wall = time.perf_counter() - t0
+    stack_rate = steps / stack_wall
+    inproc_rate = (ref.time / 0.04) / inproc_wall
+    iteration = float(np.median(iters)) if iters else float("nan")
+    cmd = _pct(cmd_hop)
+    return {
+        "state_to_observation": _pct(obs_hop),
+        "state_to_command": cmd,
+        "controller_iteration_ms_median": round(iteration, 3),
+        "state_to_command_overhead_p50_ms": round(cmd["p50_ms"] - iteration, 3),
+        "stack_steps_per_s": round(stack_rate, 2),
+        "inprocess_steps_per_s": round(inproc_rate, 2),
+        "rate_ratio": round(stack_rate / inproc_rate, 3),
+        "episode": {"stack_success": res.success, "inprocess_success": ref.success},
+    }
+
+
+def run_transport(count: int = 500) -> dict[str, Any]:
+    """The benchmark's JSON document."""
+    return {"hops": measure_hops(count), "stack": measure_stack()}
+
+
+if __name__ == "__main__":
+    raise SystemExit(publish_main(sys.argv[1:]))
