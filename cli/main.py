@@ -42,7 +42,14 @@ def _parser() -> argparse.ArgumentParser:
     t1.add_argument("--timeout", type=float, default=60.0)
     t1.add_argument("--threads", type=int, default=None)
     t1.add_argument("--transport", default="zenoh", help="zenoh|inprocess")
+    t2 = bsub.add_parser("table2", help="the paper's Table II (pick and place)")
+    t2.add_argument("--trials", type=int, default=50)
+    t2.add_argument("--out", type=Path, default=Path("results/table2"))
+    t2.add_argument("--cases", default="vanilla,reactive")
+    t2.add_argument("--timeout", type=float, default=20.0)
+    t2.add_argument("--threads", type=int, default=None)
     sp = bsub.add_parser("speed", help="controller rate against the physical limit")
+    sp.add_argument("--scenario", default="push-pull", help="push-pull|pick-place")
     sp.add_argument("--json", type=Path)
     sp.add_argument("--iterations", type=int, default=100)
     sp.add_argument("--threads", type=int, default=None)
@@ -110,6 +117,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         )
         print((args.out / "results.md").read_text())
         return 0 if rows else 1
+    if args.bench == "table2":
+        from ..bench.table2 import run_table2
+        from ..scenarios.pick_place.scenario import CASES as PP_CASES
+
+        if args.trials < 1:
+            raise UsageError("trials", "must be >= 1")
+        cases2 = tuple(c for c in args.cases.split(",") if c)
+        for c in cases2:
+            if c not in PP_CASES:
+                raise UsageError("cases", f"unknown case {c!r}; known: {', '.join(PP_CASES)}")
+        run_table2(args.trials, args.out, cases2, timeout=args.timeout, nthread=args.threads)
+        print((args.out / "results.md").read_text())
+        return 0
     if args.bench == "transport":
         from ..bench.transport import run_transport
 
@@ -120,6 +140,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.iterations < 1:
         raise UsageError("iterations", "must be >= 1")
+    if args.scenario == "pick-place":
+        from ..bench.speed_pick_place import run_speed_pick_place
+
+        return _emit(run_speed_pick_place(args.iterations, args.threads), args.json)
+    if args.scenario != "push-pull":
+        raise UsageError(
+            "scenario", f"unknown scenario {args.scenario!r}; known: pick-place, push-pull"
+        )
     return _emit(run_speed(args.iterations, args.threads), args.json)
 
 

@@ -39,17 +39,25 @@ def parse_xy(field: str, text: str | None) -> tuple[float, float] | None:
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="scenario name (push-pull)")
-    p.add_argument("--case", default="middle-corner", help="|".join(CASES))
+    p.add_argument("scenario", help="scenario name: push-pull | pick-place")
+    p.add_argument(
+        "--case",
+        default=None,
+        help=f"push-pull: {'|'.join(CASES)} (middle-corner); "
+        "pick-place: vanilla|reactive|shelf|table (vanilla)",
+    )
     p.add_argument("--skill", default="aip", help="|".join(SKILLS))
     p.add_argument("--robot", help="robot start X,Y (m)")
     p.add_argument("--box", help="box start X,Y (m)")
     p.add_argument("--goal", help="goal X,Y (m)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timeout", type=float, default=60.0, help="sim seconds")
+    p.add_argument("--timeout", type=float, default=None, help="sim seconds (60; pick-place 20)")
     p.add_argument("--delta", type=float, default=None, help="goal threshold (m), default 0.15")
     p.add_argument("--threads", type=int, default=None, help="rollout threads (default: all cores)")
     p.add_argument("--no-obstacle", action="store_true", help="keep the dynamic obstacle still")
+    p.add_argument(
+        "--stick", action="store_true", help="pick-place: sweep the stick over the table"
+    )
     p.add_argument("--json", type=Path, help="write the result as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -101,7 +109,9 @@ def make_plan_source(
 
 def episode(args: argparse.Namespace, progress: bool) -> EpisodeResult:
     if args.scenario != "push-pull":
-        raise UsageError("scenario", f"unknown scenario {args.scenario!r}; known: push-pull")
+        raise UsageError(
+            "scenario", f"unknown scenario {args.scenario!r}; known: pick-place, push-pull"
+        )
     if args.timeout is not None and not args.timeout > 0:
         raise UsageError("timeout", "must be > 0 seconds")
     if args.threads is not None and args.threads < 1:
@@ -155,6 +165,14 @@ def episode(args: argparse.Namespace, progress: bool) -> EpisodeResult:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    if args.scenario == "pick-place":
+        from .run_pick_place import cmd_run_pick_place
+
+        args.case = args.case or "vanilla"
+        args.timeout = 20.0 if args.timeout is None else args.timeout
+        return cmd_run_pick_place(args)
+    args.case = args.case or "middle-corner"
+    args.timeout = 60.0 if args.timeout is None else args.timeout
     result = episode(args, progress=not args.quiet)
     status = "SUCCESS" if result.success else "FAIL"
     print(
