@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
+from ..scenarios.base import Array, CostFn, EnvState
 from ..scenarios.push_pull.scenario import PushPullScenario
 from ..scenarios.push_pull.world import Start
-from ..services.m3p2i.controller import M3P2I
+from ..services.m3p2i.controller import M3P2I, Alternative
 from ..services.m3p2i.evaluate import LocalEvaluator
 from ..services.m3p2i.rollout import RolloutBackend
 
@@ -32,31 +34,39 @@ STATES: dict[str, Start] = {
 }
 
 
-def measure_state(
-    scenario: PushPullScenario, start: Start, iterations: int, nthread: int
+def measure_controller(
+    scenario: Any,
+    alternatives: Sequence[Alternative],
+    costs: Mapping[str, CostFn],
+    state0: Array,
+    env: EnvState,
+    iterations: int,
+    nthread: int,
 ) -> dict[str, float]:
-    """Median iteration ms, limit ms and their ratio for one state."""
+    """Median controller iteration (ms) and the physical limit measured beside it.
+
+    Each round samples one batch, times it through ``mujoco.rollout`` on one
+    thread (the limit is that time / ``nthread``), then times one full
+    controller iteration with ``nthread`` rollout threads. ``scenario`` gives
+    ``cfg.controller``, ``rollout_model`` and ``layout``.
+    """
     cc = scenario.cfg.controller
-    world = scenario.world(start)
-    specs = scenario.specs_for("multi", world.goal)
-    bound = scenario.skills(specs)
     ctrl = M3P2I(cc, seed=0)
-    state0 = scenario.rollout_state(world)
-    env = world.env()
-    batch = 2 * cc.samples_per_alternative
+    model = scenario.rollout_model
+    batch = len(alternatives) * cc.samples_per_alternative
     iter_ms: list[float] = []
     limit_ms: list[float] = []
     with (
-        RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, nthread) as backend,
-        RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, 1) as single,
+        RolloutBackend(model, cc.horizon, cc.dt, batch, nthread) as backend,
+        RolloutBackend(model, cc.horizon, cc.dt, batch, 1) as single,
     ):
-        evaluator = LocalEvaluator(backend, scenario.layout, state0, env, bound.costs)
+        evaluator = LocalEvaluator(backend, scenario.layout, state0, env, costs)
         for i in range(iterations + 5):
-            controls, groups = ctrl.sample(bound.alternatives)
+            controls, _ = ctrl.sample(alternatives)
             t0 = time.perf_counter()
             single.run(state0, controls)
             t1 = time.perf_counter()
-            res = ctrl.step(bound.alternatives, evaluator)
+            res = ctrl.step(alternatives, evaluator)
             t2 = time.perf_counter()
             if i >= 5:
                 limit_ms.append((t1 - t0) * 1e3 / nthread)
@@ -71,6 +81,18 @@ def measure_state(
         "ratio_to_limit": round(it / lim, 3),
         "hz": round(1000.0 / it, 2),
     }
+
+
+def measure_state(
+    scenario: PushPullScenario, start: Start, iterations: int, nthread: int
+) -> dict[str, float]:
+    """Median iteration ms, limit ms and their ratio for one push-pull state."""
+    world = scenario.world(start)
+    bound = scenario.skills(scenario.specs_for("multi", world.goal))
+    state0 = scenario.rollout_state(world)
+    return measure_controller(
+        scenario, bound.alternatives, bound.costs, state0, world.env(), iterations, nthread
+    )
 
 
 def run_speed(iterations: int = 100, nthread: int | None = None) -> dict[str, Any]:

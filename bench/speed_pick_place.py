@@ -12,7 +12,6 @@ the loop, divided by the number of threads.
 from __future__ import annotations
 
 import os
-import time
 from typing import Any
 
 import mujoco
@@ -22,9 +21,7 @@ from ..scenarios.base import CostSpec
 from ..scenarios.pick_place.arm import FINGER_JOINTS
 from ..scenarios.pick_place.scenario import PickPlaceScenario, PickPlaceWorld
 from ..scenarios.pick_place.scene import CUBE_A
-from ..services.m3p2i.controller import M3P2I
-from ..services.m3p2i.evaluate import LocalEvaluator
-from ..services.m3p2i.rollout import RolloutBackend
+from .speed import measure_controller
 
 SPECS: tuple[CostSpec, ...] = (
     CostSpec("reach", {"grasp": "top"}),
@@ -46,40 +43,12 @@ def _holding(world: PickPlaceWorld) -> None:
 def measure_state(
     scenario: PickPlaceScenario, world: PickPlaceWorld, iterations: int, nthread: int
 ) -> dict[str, float]:
-    """Median iteration ms, limit ms and their ratio for one state."""
-    cc = scenario.cfg.controller
+    """Median iteration ms, limit ms and their ratio for one pick-place state."""
     bound = scenario.skills(SPECS)
-    ctrl = M3P2I(cc, seed=0)
     state0 = scenario.rollout_state(world)
-    env = world.env()
-    batch = len(SPECS) * cc.samples_per_alternative
-    iter_ms: list[float] = []
-    limit_ms: list[float] = []
-    with (
-        RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, nthread) as backend,
-        RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, 1) as single,
-    ):
-        evaluator = LocalEvaluator(backend, scenario.layout, state0, env, bound.costs)
-        for i in range(iterations + 5):
-            controls, _ = ctrl.sample(bound.alternatives)
-            t0 = time.perf_counter()
-            single.run(state0, controls)
-            t1 = time.perf_counter()
-            res = ctrl.step(bound.alternatives, evaluator)
-            t2 = time.perf_counter()
-            if i >= 5:
-                limit_ms.append((t1 - t0) * 1e3 / nthread)
-                iter_ms.append((t2 - t1) * 1e3)
-            if not np.isfinite(res.command).all():
-                raise RuntimeError("non-finite command in the speed benchmark")
-    it = float(np.median(iter_ms))
-    lim = float(np.median(limit_ms))
-    return {
-        "iteration_ms_median": round(it, 3),
-        "limit_ms": round(lim, 3),
-        "ratio_to_limit": round(it / lim, 3),
-        "hz": round(1000.0 / it, 2),
-    }
+    return measure_controller(
+        scenario, bound.alternatives, bound.costs, state0, world.env(), iterations, nthread
+    )
 
 
 def run_speed_pick_place(iterations: int = 100, nthread: int | None = None) -> dict[str, Any]:
