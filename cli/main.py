@@ -58,6 +58,11 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--json", type=Path)
     tr.add_argument("--count", type=int, default=500, help="messages per type")
 
+    po = bsub.add_parser("pool", help="rollout throughput through 1 and N worker processes")
+    po.add_argument("--workers", type=int, default=2)
+    po.add_argument("--seconds", type=float, default=3.0)
+    po.add_argument("--json", type=Path)
+
     plan = sub.add_parser("plan", help="the AIP's answer to a symbolic observation, as JSON")
     plan.add_argument("scenario")
     plan.add_argument("--obs", action="append", default=[], metavar="KEY=VALUE")
@@ -130,6 +135,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         run_table2(args.trials, args.out, cases2, timeout=args.timeout, nthread=args.threads)
         print((args.out / "results.md").read_text())
         return 0
+    if args.bench == "pool":
+        from ..bench.pool import measure_pool_throughput
+
+        if args.workers < 2:
+            raise UsageError("workers", "must be >= 2 (it is compared with 1 worker)")
+        if not args.seconds > 0:
+            raise UsageError("seconds", "must be > 0")
+        return _emit(measure_pool_throughput(args.workers, args.seconds), args.json)
     if args.bench == "transport":
         from ..bench.transport import run_transport
 
