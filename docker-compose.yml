@@ -12,7 +12,7 @@
 x-m3p2i-env: &m3p2i-env
   M3P2I_MODE: client
   M3P2I_CONNECT: tcp/router:7447
-  M3P2I_CONFIG: /etc/m3p2i/zenoh/client.json5
+  M3P2I_ZENOH_CONFIG: /etc/m3p2i/zenoh/client.json5
   M3P2I_ROBOT: ${M3P2I_ROBOT:-robot0}
   M3P2I_SCENARIO: ${M3P2I_SCENARIO:-push-pull}
   M3P2I_POOL: ${M3P2I_POOL:-default}

@@ -31,7 +31,7 @@ RUN pip install /src \
 # Default Zenoh settings; docker-compose and --env-file override them.
 ENV M3P2I_MODE=client \
     M3P2I_CONNECT=tcp/router:7447 \
-    M3P2I_CONFIG=/etc/m3p2i/zenoh/client.json5
+    M3P2I_ZENOH_CONFIG=/etc/m3p2i/zenoh/client.json5
 
 USER m3p2i
 WORKDIR /home/m3p2i

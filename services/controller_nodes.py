@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
+import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -82,7 +84,13 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> argparse.Argume
         group.add_argument(
             "--deadline", type=float, help="rollout deadline per iteration, s (0.8 x period)"
         )
-        group.add_argument("--pace", choices=["realtime", "lockstep"], help="default realtime")
+        group.add_argument(
+            "--pace",
+            "--clock",
+            dest="pace",
+            choices=["realtime", "lockstep"],
+            help="default realtime (env M3P2I_CLOCK, as the bridge's --clock)",
+        )
         group.add_argument(
             "--idle-command",
             dest="idle_command",
@@ -151,13 +159,18 @@ def make_worker(bus: Bus, settings: BusSettings, args: argparse.Namespace) -> Se
     from .worker.node import WorkerNode
 
     pool = _check_name("--pool", _arg(args, "pool", "default"))
-    worker_id = _check_name("--worker-id", _arg(args, "worker_id", settings.service_id))
+    service_id = settings.service_id
+    if service_id == "0" and getattr(args, "worker_id", None) is None:
+        # unnamed workers (docker-compose --scale worker=N) must not share one key
+        host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
+        service_id = f"{host}-{os.getpid()}"
+    worker_id = _check_name("--worker-id", _arg(args, "worker_id", service_id))
     threads = _check_int("--threads", _arg(args, "threads", 1), 1)
     max_samples = _check_int("--max-samples", _arg(args, "max_samples", 4096), 1)
     return WorkerNode(
         bus,
         robot=settings.robot,
-        service_id=settings.service_id,
+        service_id=service_id,
         pool=pool,
         worker_id=worker_id,
         threads=threads,

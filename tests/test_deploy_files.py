@@ -13,7 +13,7 @@ SERVICES = ["bridge", "observer", "aip", "m3p2i", "worker", "disturbance"]
 REQUIRED_KEYS = {
     "M3P2I_MODE",
     "M3P2I_CONNECT",
-    "M3P2I_CONFIG",
+    "M3P2I_ZENOH_CONFIG",
     "M3P2I_ROBOT",
     "M3P2I_SCENARIO",
     "M3P2I_CLOCK",
@@ -45,7 +45,7 @@ def test_env_example_per_service(service: str) -> None:
     assert env["M3P2I_CLOCK"] in {"realtime", "lockstep"}
     assert env["M3P2I_ROBOT"] == "robot0"
     assert env["M3P2I_POOL"] == "default"
-    config = env["M3P2I_CONFIG"]
+    config = env["M3P2I_ZENOH_CONFIG"]
     assert config.startswith("/etc/m3p2i/zenoh/")
     assert (DEPLOY / "zenoh" / Path(config).name).is_file()
 
