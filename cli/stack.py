@@ -81,7 +81,7 @@ class EpisodeWatch:
 
     episode: int = -1
     state: State | None = None
-    final: State | None = None
+    goal_time: float | None = None
     recent: dict[float, State] = field(default_factory=dict)
     goal_reached: bool = False
     plans: list[dict[str, Any]] = field(default_factory=list)
@@ -226,7 +226,17 @@ def _wait_for_services(bus: Any, args: argparse.Namespace, stack: Stack) -> None
 def _result(
     args: argparse.Namespace, watch: EpisodeWatch, hz: list[float], wall: float
 ) -> dict[str, Any]:
-    st = watch.final if watch.final is not None else watch.state
+    st = watch.state
+    if watch.goal_time is not None:
+        # the state that was observed at the goal (it may trail the observation)
+        deadline = time.monotonic() + 2.0
+        while watch.goal_time not in watch.recent and time.monotonic() < deadline:
+            time.sleep(0.02)
+        st = watch.recent.get(watch.goal_time)
+        if st is None:
+            raise RuntimeError(
+                f"the state observed at the goal (t={watch.goal_time}) never arrived"
+            )
     if st is None:
         raise RuntimeError("no state was received in the episode")
     box = np.asarray(st.extras["box_pose"])
@@ -280,15 +290,13 @@ def run_episode(
             with watch.lock:
                 watch.state = msg
                 watch.recent[round(msg.sim_time, 6)] = msg
-                if len(watch.recent) > 64:
+                if len(watch.recent) > 256:
                     del watch.recent[min(watch.recent)]
             watch.changed.set()
 
     def on_obs(msg: Observation) -> None:
         if msg.episode == watch.episode and msg.values.get("goal") == 0 and not watch.goal_reached:
-            with watch.lock:
-                # the episode ends at the state that was observed at the goal
-                watch.final = watch.recent.get(round(msg.sim_time, 6), watch.state)
+            watch.goal_time = round(msg.sim_time, 6)  # the episode ends at this state
             watch.goal_reached = True
             watch.changed.set()
 
@@ -313,8 +321,8 @@ def run_episode(
                         watch.seen.append(a.action)
 
     subs = [
-        bus.subscribe(rk.state, State, on_state, latest_only=True),
-        bus.subscribe(rk.observation, Observation, on_obs, latest_only=True),
+        bus.subscribe(rk.state, State, on_state, queue_size=256),
+        bus.subscribe(rk.observation, Observation, on_obs, queue_size=256),
         bus.subscribe(rk.plan, Plan, on_plan),
     ]
     hz: list[float] = []
@@ -349,11 +357,10 @@ def run_episode(
                     hz.append(cs.rate_hz)
                 if not args.quiet:
                     print(_status_line(st, cs), flush=True)
+        return _result(args, watch, hz, time.monotonic() - t_wall)
     finally:
         for s in subs:
             s.close()
-    # the state of the success observation (same sim time) is the last one held
-    return _result(args, watch, hz, time.monotonic() - t_wall)
 
 
 def _status_line(st: State | None, cs: ControllerState | None) -> str:
