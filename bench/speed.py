@@ -47,7 +47,9 @@ def measure_controller(
 
     Each round samples one batch, times it through ``mujoco.rollout`` on one
     thread (the limit is that time / ``nthread``), then times one full
-    controller iteration with ``nthread`` rollout threads. ``scenario`` gives
+    controller iteration with ``nthread`` rollout threads; the same batch on
+    the ``nthread``-thread backend alone is timed too (thread scaling).
+    ``scenario`` gives
     ``cfg.controller``, ``rollout_model`` and ``layout``.
     """
     cc = scenario.cfg.controller
@@ -56,6 +58,7 @@ def measure_controller(
     batch = len(alternatives) * cc.samples_per_alternative
     iter_ms: list[float] = []
     limit_ms: list[float] = []
+    threaded_ms: list[float] = []
     with (
         RolloutBackend(model, cc.horizon, cc.dt, batch, nthread) as backend,
         RolloutBackend(model, cc.horizon, cc.dt, batch, 1) as single,
@@ -66,20 +69,27 @@ def measure_controller(
             t0 = time.perf_counter()
             single.run(state0, controls)
             t1 = time.perf_counter()
-            res = ctrl.step(alternatives, evaluator)
+            backend.run(state0, controls)
             t2 = time.perf_counter()
+            res = ctrl.step(alternatives, evaluator)
+            t3 = time.perf_counter()
             if i >= 5:
                 limit_ms.append((t1 - t0) * 1e3 / nthread)
-                iter_ms.append((t2 - t1) * 1e3)
+                threaded_ms.append((t2 - t1) * 1e3)
+                iter_ms.append((t3 - t2) * 1e3)
             if not np.isfinite(res.command).all():
                 raise RuntimeError("non-finite command in the speed benchmark")
     it = float(np.median(iter_ms))
     lim = float(np.median(limit_ms))
+    thr = float(np.median(threaded_ms))
     return {
         "iteration_ms_median": round(it, 3),
         "limit_ms": round(lim, 3),
         "ratio_to_limit": round(it / lim, 3),
         "hz": round(1000.0 / it, 2),
+        # the same rollouts on `nthread` threads alone: how far the threads scale here
+        "rollouts_threaded_ms": round(thr, 3),
+        "ratio_to_threaded_rollouts": round(it / thr, 3),
     }
 
 

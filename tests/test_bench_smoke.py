@@ -14,7 +14,7 @@ def test_speed_smoke():
     )
     for state in ("free", "contact"):
         row = doc[state]
-        assert set(row) == {"iteration_ms_median", "limit_ms", "ratio_to_limit", "hz"}
+        assert {"iteration_ms_median", "limit_ms", "ratio_to_limit", "hz"} <= set(row)
         assert row["iteration_ms_median"] > 0 and row["limit_ms"] > 0
         assert row["ratio_to_limit"] > 0.5  # a controller cannot beat its own rollouts by 2x
 
