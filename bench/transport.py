@@ -73,10 +73,12 @@ def publish_main(argv: list[str]) -> int:
     """The publisher process: ``--connect EP --kind K --count N --rate HZ``."""
     p = argparse.ArgumentParser()
     p.add_argument("--connect", required=True)
-    p.add_argument("--kind", required=True, choices=sorted(SAMPLES))
+    p.add_argument("--kind", required=True, choices=[*sorted(SAMPLES), "raw"])
     p.add_argument("--count", type=int, default=500)
     p.add_argument("--rate", type=float, default=100.0)
     a = p.parse_args(argv)
+    if a.kind == "raw":
+        return _publish_raw(a.connect, a.count, a.rate)
     with open_bus(BusSettings(mode="client", connect=[a.connect], service_id="pub")) as bus:
         pub: Publisher[Message] = bus.publisher(f"m3p2i/bench/{a.kind}", MODELS[a.kind])
         time.sleep(1.0)  # let the subscriber's interest propagate
@@ -89,6 +91,64 @@ def publish_main(argv: list[str]) -> int:
             time.sleep(max(0.0, nxt - time.perf_counter()))
         time.sleep(0.5)
     return 0
+
+
+def _raw_config(connect: list[str] | None = None, listen: list[str] | None = None) -> Any:
+    import json
+
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("client" if connect else "peer"))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+def _publish_raw(connect: str, count: int, rate: float) -> int:
+    """Plain zenoh-python, no codec: 8-byte timestamps (the transport's floor)."""
+    import struct
+
+    import zenoh
+
+    session = zenoh.open(_raw_config([connect]))
+    try:
+        pub = session.declare_publisher("m3p2i/bench/raw")
+        time.sleep(1.0)
+        period = 1.0 / rate
+        nxt = time.perf_counter()
+        for _ in range(count):
+            pub.put(struct.pack("<d", time.time()))
+            nxt += period
+            time.sleep(max(0.0, nxt - time.perf_counter()))
+        time.sleep(0.5)
+    finally:
+        session.close()
+    return 0
+
+
+def _raw_hop(endpoint: str, count: int) -> dict[str, Any]:
+    import struct
+
+    import zenoh
+
+    lat: list[float] = []
+    session = zenoh.open(_raw_config([endpoint]))
+    try:
+
+        def on_sample(sample: Any) -> None:
+            (t0,) = struct.unpack("<d", bytes(sample.payload.to_bytes()))
+            lat.append((time.time() - t0) * 1e3)
+
+        sub = session.declare_subscriber("m3p2i/bench/raw", on_sample)
+        cmd = [sys.executable, "-m", "m3p2i_aip.bench.transport", "--connect", endpoint,
+               "--kind", "raw", "--count", str(count)]  # fmt: skip
+        subprocess.run(cmd, check=True, timeout=60 + count / 50)
+        sub.undeclare()
+    finally:
+        session.close()
+    return _pct(lat) if lat else {"n": 0}
 
 
 def measure_hops(count: int = 500) -> dict[str, Any]:
@@ -110,6 +170,7 @@ def measure_hops(count: int = 500) -> dict[str, Any]:
                    "--kind", kind, "--count", str(count)]  # fmt: skip
             subprocess.run(cmd, check=True, timeout=60 + count / 50)
             out[kind] = _pct(lat) if lat else {"n": 0}
+        out["raw_zenoh"] = _raw_hop(endpoint, count)
     return out
 
 
