@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import faulthandler
 import time
 from collections.abc import Callable, Iterator
 
@@ -12,24 +11,10 @@ from m3p2i_aip.schemas import Command, Disturbance, ResetReply, ResetRequest, Ro
 from m3p2i_aip.services.bridge import BridgeConfig, BridgeNode, SimBridge
 from m3p2i_aip.services.runtime import Bus, MemoryNetwork
 
+from tests.support import _watchdog, wait_for  # noqa: F401 (autouse fixture)
+
 KEYS = RobotKeys("r1")
 RESET = ResetRequest(scenario="push-pull", case="middle-corner", seed=0)
-
-
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(30.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
 
 
 @pytest.fixture

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import faulthandler
 import threading
-import time
-from collections.abc import Callable, Iterator
 
 import msgpack
 import numpy as np
-import pytest
 from m3p2i_aip.schemas import (
     Ack,
     Command,
@@ -34,23 +30,9 @@ from m3p2i_aip.services.runtime import Bus, MemoryNetwork, Service
 from m3p2i_aip.services.runtime.bus import RawReply
 from pydantic import BaseModel
 
+from tests.support import _watchdog, wait_for  # noqa: F401 (autouse fixture)
+
 KEYS = RobotKeys("r1")
-
-
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(30.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
 
 
 def bad_payloads(good: BaseModel) -> list[bytes]:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import faulthandler
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -29,24 +28,10 @@ from m3p2i_aip.services.disturbance import DisturbanceNode, DisturbanceScript
 from m3p2i_aip.services.observer import ObserverNode
 from m3p2i_aip.services.runtime import Bus, MemoryNetwork, Service
 
+from tests.support import _watchdog, wait_for  # noqa: F401 (autouse fixture)
+
 KEYS = RobotKeys("r1")
 GOAL = np.array([-3.75, -3.75, 0.0])
-
-
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(30.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return cond()
 
 
 class Rig:
