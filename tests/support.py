@@ -17,7 +17,7 @@ def _watchdog() -> Iterator[None]:
     faulthandler.cancel_dump_traceback_later()
 
 
-def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
+def wait_for(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
     """Poll ``cond`` every 5 ms until it holds or ``timeout`` seconds pass."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

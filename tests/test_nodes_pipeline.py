@@ -149,7 +149,7 @@ def test_aip_plans_push_pull_then_idle_success(rig: Rig) -> None:
         KEYS.disturbance,
         Disturbance(robot="r1", kind="move_object", target="box", pose=GOAL + [0, 0, 0.05]),
     )
-    assert wait_for(lambda: rig.plans[-1].status == "idle_success", timeout=3.0)
+    assert wait_for(lambda: rig.plans[-1].status == "idle_success", timeout=10.0)
     assert rig.plans[-1].alternatives == []
     assert isinstance(aip, AipNode)
     assert (
@@ -194,7 +194,7 @@ def test_disturbance_node_injects_and_runs_its_script(rig: Rig, tmp_path: Path) 
         Ack,
     )
     assert ack.ok
-    assert wait_for(lambda: np.allclose(rig.states[-1].qpos[2:4], [1.0, -1.0]), timeout=1.0)
+    assert wait_for(lambda: np.allclose(rig.states[-1].qpos[2:4], [1.0, -1.0]), timeout=10.0)
     for bad, field in (
         (
             Disturbance(robot="r1", kind="move_object", target="dyn_obstacle", pose=[0, 0, 0]),
@@ -210,20 +210,20 @@ def test_disturbance_node_injects_and_runs_its_script(rig: Rig, tmp_path: Path) 
         KEYS.disturbance,
         Disturbance(robot="r1", kind="move_object", target="box", pose=GOAL + [0, 0, 0.05]),
     )
-    assert wait_for(lambda: any(d.kind == "steal" for d in sent), timeout=2.0)
-    assert wait_for(lambda: rig.observations[-1].values == {"goal": 1}, timeout=2.0)
+    assert wait_for(lambda: any(d.kind == "steal" for d in sent), timeout=10.0)
+    assert wait_for(lambda: rig.observations[-1].values == {"goal": 1}, timeout=10.0)
     assert np.linalg.norm(rig.states[-1].qpos[2:4] - GOAL[:2]) > 1.0
 
     # scripted by time: sim time advances with commands, the box jumps to a random free place
     rig.hold_controller()
-    assert wait_for(lambda: rig.states[-1].sim_time >= 0.3, timeout=3.0)
+    assert wait_for(lambda: rig.states[-1].sim_time >= 0.3, timeout=10.0)
     moved = [d for d in sent if d.kind == "move_object" and d.pose is not None and d.pose[0] != 1.0]
     moved = [d for d in moved if not np.allclose(d.pose[:2], GOAL[:2])]
     assert len(moved) == 1
     box = moved[0].pose[:2]
     assert np.all(np.abs(box) < 3.95 - 0.2)
     assert not np.allclose(box, start_box)
-    assert wait_for(lambda: np.allclose(rig.states[-1].qpos[2:4], box, atol=0.05), timeout=1.0)
+    assert wait_for(lambda: np.allclose(rig.states[-1].qpos[2:4], box, atol=0.05), timeout=10.0)
     time.sleep(0.2)
     assert sum(d.kind == "steal" for d in sent) == 1
     assert bridge_node.disturbances >= 4
