@@ -9,29 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..base import Array
+from ..rotations import EPS, phi_axes, quat_to_mat
 
-EPS = 1e-9
-
-
-def quat_to_mat(q: Array) -> Array:
-    """Unit quaternions (..., 4) -> rotation matrices (..., 3, 3); column i is body axis i.
-
-    The quaternions are normalised first, so sensor round-off is harmless.
-    """
-    q = np.asarray(q, dtype=float)
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), EPS)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty(q.shape[:-1] + (3, 3))
-    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    out[..., 0, 1] = 2 * (x * y - w * z)
-    out[..., 0, 2] = 2 * (x * z + w * y)
-    out[..., 1, 0] = 2 * (x * y + w * z)
-    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    out[..., 1, 2] = 2 * (y * z - w * x)
-    out[..., 2, 0] = 2 * (x * z - w * y)
-    out[..., 2, 1] = 2 * (y * z + w * x)
-    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return out
+__all__ = [
+    "EPS",
+    "abs_cosine",
+    "point_segment_distance",
+    "quat_to_mat",
+    "quat_z_axis",
+    "symmetric_orientation_error",
+]
 
 
 def quat_z_axis(q: Array) -> Array:
@@ -46,10 +33,7 @@ def symmetric_orientation_error(q_u: Array, q_v: Array) -> Array:
     as quaternions (..., 4) (broadcast against each other); returns (...,),
     0 when two axes of u coincide (up to sign) with axes of v, at most 2.
     """
-    ru, rv = quat_to_mat(q_u), quat_to_mat(q_v)
-    # dots[..., a, b] = u_a . v_b
-    dots = np.abs(np.einsum("...ia,...ib->...ab", ru, rv))
-    return 2.0 - dots[..., 0, :].max(axis=-1) - dots[..., 1, :].max(axis=-1)
+    return phi_axes(quat_to_mat(q_u), quat_to_mat(q_v))
 
 
 def abs_cosine(a: Array, b: Array) -> Array:

@@ -1,0 +1,46 @@
+"""Rotations and the paper's orientation metric, shared by every scenario (numpy only).
+
+Quaternions are (w, x, y, z) as MuJoCo writes them; functions broadcast over
+leading dimensions (for instance (K, T) rollout batches).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Array
+
+EPS = 1e-9
+
+
+def quat_to_mat(q: Array) -> Array:
+    """Quaternions (..., 4) -> rotation matrices (..., 3, 3); column i is body axis i.
+
+    The quaternions are normalised first, so sensor round-off is harmless.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), EPS)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def phi_axes(u: Array, v: Array) -> Array:
+    """The paper's symmetric orientation error (eq. ori_metric) between two frames.
+
+    u, v: (..., 3, 3) rotation matrices whose columns are the frames' axes.
+    phi = min_{i,j} (2 - |u_1 . v_i| - |u_2 . v_j|), in [0, 2]; 0 when two axes
+    of the object coincide (up to sign) with axes of the goal.
+    """
+    dots = np.abs(np.einsum("...ai,...aj->...ij", u, v))  # (..., 3, 3): |u_i . v_j|
+    out: Array = 2.0 - dots[..., 0, :].max(axis=-1) - dots[..., 1, :].max(axis=-1)
+    return out
