@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ...services.m3p2i.config import ControllerConfig, SamplerConfig
 from ...services.m3p2i.controller import Alternative
-from ...services.m3p2i.rollout import get_state
+from ...services.m3p2i.rollout import state_from
 from ..base import Array, CostFn, CostSpec, EnvState
 from .arm import ARM_JOINTS, FINGER_JOINTS, ArmConfig
 from .cases import StartConfig, apply_start, start_configuration, stick_state
@@ -316,12 +316,7 @@ class PickPlaceScenario:
 
         Both models share the joint layout, so the vectors are copied as they are.
         """
-        d = self._rdata
-        d.qpos[:] = qpos
-        d.qvel[:] = qvel
-        d.time = time
-        d.act[:] = 0
-        return get_state(self.rollout_model, d)
+        return state_from(self.rollout_model, self._rdata, qpos, qvel, time)
 
     def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
         """CostSpecs -> alternatives (fingers pinned per action) and their CostFns."""

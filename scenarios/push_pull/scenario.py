@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict
 
 from ...services.m3p2i.config import ControllerConfig, SamplerConfig
 from ...services.m3p2i.controller import Alternative
-from ...services.m3p2i.rollout import get_state
+from ...services.m3p2i.rollout import state_from
 from ..base import Array, CostFn, CostSpec, SensorLayout
 from .config import ArenaConfig
 from .costs import CostWeights, build_skill
@@ -70,12 +70,7 @@ class PushPullScenario:
     def rollout_state_from(self, qpos: Array, qvel: Array, time: float) -> Array:
         """A world state (qpos (9,), qvel (8,), sim time s) as a rollout state (nstate,)."""
         qpos, qvel = world_to_rollout(qpos, qvel)
-        d = self._rdata
-        d.qpos[:] = qpos
-        d.qvel[:] = qvel
-        d.time = time
-        d.act[:] = 0
-        return get_state(self.rollout_model, d)
+        return state_from(self.rollout_model, self._rdata, qpos, qvel, time)
 
     def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
         alts: list[Alternative] = []

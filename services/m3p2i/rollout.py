@@ -46,6 +46,20 @@ def get_state(model: mujoco.MjModel, data: mujoco.MjData) -> Array:
     return state
 
 
+def state_from(
+    model: mujoco.MjModel, data: mujoco.MjData, qpos: Array, qvel: Array, time: float
+) -> Array:
+    """The full physics state (nstate,) of ``model`` at qpos (nq,), qvel (nv,), sim time (s).
+
+    ``data`` is scratch space (overwritten); activations are zeroed.
+    """
+    data.qpos[:] = qpos
+    data.qvel[:] = qvel
+    data.time = time
+    data.act[:] = 0
+    return get_state(model, data)
+
+
 @dataclass
 class RolloutOutput:
     """qpos (M, T, nq), qvel (M, T, nv), sensor (M, T, nsensor) after each control
