@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import argparse
 import threading
-import time
 
-from ..cli.stack import Stack, child_command, run_episode
+from ..cli.stack import Stack, child_command, run_episode, wait_for_tokens
 from ..schemas import keys
 from ..schemas.messages import Plan, PlanAlternative, State
 from ..services.loop import EpisodeResult
@@ -55,13 +54,8 @@ class StackRunner:
         self._plan_pub = self.bus.publisher(self.rk.plan, Plan)
 
     def _wait(self, want: set[str], timeout: float = 90.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not want <= set(self.bus.liveliness(keys.liveliness_all(), timeout=1.0)):
-            if self.stack.dead():
-                raise RuntimeError(f"services exited: {', '.join(self.stack.dead())}")
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"services not up after {timeout:.0f} s")
-            time.sleep(0.2)
+        stacks = [self.stack] if self.aip is None else [self.stack, self.aip]
+        wait_for_tokens(self.bus, want, stacks, timeout)
 
     def _use_aip(self, on: bool) -> None:
         if on and self.aip is None:

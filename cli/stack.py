@@ -203,24 +203,27 @@ def _children(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     return out
 
 
-def _wait_for_services(bus: Any, args: argparse.Namespace, stack: Stack) -> None:
-    rk = _robot_keys(args.robot)
-    want = {rk.liveliness(s, "0") for s in SERVICES}
-    want |= {keys.worker_liveliness("default", f"w{i}") for i in range(args.workers)}
-    deadline = time.monotonic() + args.start_timeout
+def wait_for_tokens(bus: Any, want: set[str], stacks: Sequence[Stack], timeout: float) -> None:
+    """Wait until every liveliness token in ``want`` is alive; fail early if a child died."""
+    deadline = time.monotonic() + timeout
     while True:
         alive = set(bus.liveliness(keys.liveliness_all(), timeout=1.0))
         missing = sorted(want - alive)
         if not missing:
             return
-        dead = stack.dead()
+        dead = [d for st in stacks for d in st.dead()]
         if dead:
             raise RuntimeError(f"services exited during start: {', '.join(dead)}")
         if time.monotonic() > deadline:
-            raise RuntimeError(
-                f"services not up after {args.start_timeout:.0f} s: {', '.join(missing)}"
-            )
+            raise RuntimeError(f"services not up after {timeout:.0f} s: {', '.join(missing)}")
         time.sleep(0.2)
+
+
+def _wait_for_services(bus: Any, args: argparse.Namespace, stack: Stack) -> None:
+    rk = _robot_keys(args.robot)
+    want = {rk.liveliness(s, "0") for s in SERVICES}
+    want |= {keys.worker_liveliness("default", f"w{i}") for i in range(args.workers)}
+    wait_for_tokens(bus, want, [stack], args.start_timeout)
 
 
 def _result(
