@@ -36,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..scenarios.base import CostSpec
 from ..scenarios.pick_place.cases import StartConfig
 from ..scenarios.pick_place.scenario import PickPlaceScenario, PickPlaceWorld
-from ..scenarios.pick_place.scene import CUBE_A, CUBE_B
+from ..scenarios.pick_place.scene import CUBE_A, CUBE_B, SceneConfig
 from .m3p2i.controller import M3P2I
 from .m3p2i.evaluate import LocalEvaluator
 from .m3p2i.rollout import RolloutBackend
@@ -51,19 +51,22 @@ class DisturbanceConfig(BaseModel):
     """Where and when the reactive case moves the cubes (m, s).
 
     Random places are drawn uniformly in the box ``x_range`` x ``y_range``
-    on the table, at least ``min_separation`` from the other cube and at
-    least ``min_move`` from where the moved cube was.
+    on the table, at least ``min_separation`` from the other cube, at least
+    ``min_move`` from where the moved cube was, and with the cube's centre at
+    least ``shelf_clearance`` outside the shelf stand's footprint (a cube
+    pressed against the stand leaves no room for a finger beside it).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     reach_trigger: float = Field(default=0.08, gt=0)
     lift_trigger: float = Field(default=0.04, gt=0)
-    x_range: tuple[float, float] = (-0.1, 0.12)
+    x_range: tuple[float, float] = (-0.12, 0.06)
     y_range: tuple[float, float] = (-0.2, 0.3)
     min_separation: float = Field(default=0.12, gt=0)
     min_move: float = Field(default=0.08, ge=0)
     yaw_range: float = Field(default=0.3, ge=0)
+    shelf_clearance: float = Field(default=0.07, ge=0)
 
 
 @dataclass
@@ -112,10 +115,13 @@ class PickPlaceResult:
 class Disturber:
     """The reactive case's scripted hand: three cube moves, places drawn from ``seed``."""
 
-    def __init__(self, cfg: DisturbanceConfig, seed: int, table_z: float) -> None:
+    def __init__(self, cfg: DisturbanceConfig, seed: int, scene: SceneConfig) -> None:
         self.cfg = cfg
         self.rng = np.random.default_rng(10_000 + seed)
-        self.table_z = table_z
+        self.table_z = scene.table_cube_z
+        half = np.asarray(scene.shelf_size, float) / 2 + cfg.shelf_clearance
+        centre = np.asarray(scene.shelf_xy, float)
+        self._keep_out = (centre - half, centre + half)
         self.stage = 0
         self.events: list[dict[str, Any]] = []
         self._a_rest_z: float | None = None
@@ -126,6 +132,9 @@ class Disturber:
             x = float(self.rng.uniform(*c.x_range))
             y = float(self.rng.uniform(*c.y_range))
             p = np.array([x, y])
+            lo, hi = self._keep_out
+            if np.all(p > lo) and np.all(p < hi):
+                continue
             if (
                 np.linalg.norm(p - avoid[:2]) >= c.min_separation
                 and np.linalg.norm(p - old[:2]) >= c.min_move
@@ -228,9 +237,7 @@ def run_pick_place(
     if reactive is None:
         reactive = start.case == "reactive"
     disturber = (
-        Disturber(disturbances or DisturbanceConfig(), seed, cfg.scene.table_cube_z)
-        if reactive
-        else None
+        Disturber(disturbances or DisturbanceConfig(), seed, cfg.scene) if reactive else None
     )
     own_backend = backend is None
     if backend is None:

@@ -181,6 +181,11 @@ def test_observers() -> None:
     obs = observer.observe(grasped, cfg)
     assert obs["reach"] == 0 and obs["hold"] == 0
     assert observer.observe(state(gap=0.0))["hold"] == 1  # closed on nothing
+    # the gap of a held cube with the cube elsewhere: empty fingers passing the band
+    empty = state(ee=(0.0, 0.0, 1.2), gap=0.049)
+    assert observer.observe(empty, cfg)["hold"] == 1
+    gap_only = observer.ObserverConfig(hold_cube_distance=None)
+    assert observer.observe(empty, gap_only)["hold"] == 0
     above = (0.0, 0.2, 1.025 + cfg.preplace_height)
     assert observer.observe(state(a=above, gap=0.049))["preplace"] == 0
     assert observer.observe(state(a=above, gap=0.049, a_quat=yaw(0.3)))["preplace"] == 1

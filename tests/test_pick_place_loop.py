@@ -102,7 +102,7 @@ def test_plan_source_maps_alternatives() -> None:
 
 def test_disturber_moves_cube_a_when_the_gripper_is_near(scenario: PickPlaceScenario) -> None:
     world = scenario.world(scenario.start("reactive", 2))
-    dist = Disturber(DisturbanceConfig(), seed=2, table_z=scenario.cfg.scene.table_cube_z)
+    dist = Disturber(DisturbanceConfig(), seed=2, scene=scenario.cfg.scene)
     obs = scenario.observe(world)
     assert dist(world, obs) is None  # the gripper is far
     a0 = world.cube_pose(CUBE_A)[:3]
@@ -114,6 +114,8 @@ def test_disturber_moves_cube_a_when_the_gripper_is_near(scenario: PickPlaceScen
     assert np.linalg.norm(a1[:2] - a0[:2]) > 0.0
     assert np.linalg.norm(a1[:2] - b[:2]) >= DisturbanceConfig().min_separation
     assert a1[2] == pytest.approx(scenario.cfg.scene.table_cube_z)
+    lo, hi = dist._keep_out  # never beside the shelf stand
+    assert not (np.all(a1[:2] > lo) and np.all(a1[:2] < hi))
     dist.update_recovered({"reach": 0, "hold": 1, "preplace": 1, "placed": 1})
     assert dist.events[0]["recovered"]
 

@@ -5,7 +5,11 @@ convention):
 
 - ``reach``: ``|p_ee - p_A| < reach_threshold``;
 - ``hold``: the fingertip gap ``|p_left - p_right|`` lies in
-  ``(cube_edge - hold_delta, cube_edge + hold_open_margin)``;
+  ``(cube_edge - hold_delta, cube_edge + hold_open_margin)`` and (ours)
+  cube A's centre is within ``hold_cube_distance`` of the grasp point. The
+  paper's hold is the gap alone; then empty fingers passing through the band
+  (opening after the cube was taken from the hand) read as holding, and the
+  planner flips between reach and prePlace;
 - ``preplace``: cube A within ``preplace_dist_threshold`` of the pre-place
   point ``p_B + preplace_height z`` and the symmetric orientation error
   ``phi(A, B)`` below ``ori_threshold``;
@@ -62,6 +66,11 @@ class ObserverConfig(BaseModel):
     placed_dist_threshold: float = Field(default=0.01, gt=0)
     ori_threshold: float = Field(default=0.03, gt=0)
     placed_requires_release: bool = True
+    hold_cube_distance: float | None = Field(
+        default=0.03,
+        gt=0,
+        description="hold also needs cube A within this of the grasp point, m (None: gap only)",
+    )
 
 
 def finger_gap(left: Array, right: Array) -> Array:
@@ -75,8 +84,16 @@ def observe_reach(ee_pos: Array, cube_pos: Array, cfg: ObserverConfig | None = N
     return 0 if float(np.linalg.norm(ee_pos - cube_pos)) < cfg.reach_threshold else 1
 
 
-def observe_hold(left: Array, right: Array, cfg: ObserverConfig | None = None) -> int:
-    """0 if the fingertip gap is in ``(cube_edge - hold_delta, cube_edge + hold_open_margin)``.
+def observe_hold(
+    left: Array,
+    right: Array,
+    cfg: ObserverConfig | None = None,
+    ee_pos: Array | None = None,
+    cube_pos: Array | None = None,
+) -> int:
+    """0 if the fingertip gap is in ``(cube_edge - hold_delta, cube_edge + hold_open_margin)``
+    and, when ``cfg.hold_cube_distance`` is set and both positions are given, the cube
+    centre ``cube_pos`` is within it of the grasp point ``ee_pos`` (both (3,), m).
 
     The paper's band is symmetric (``+- delta``); its upper end is tightened
     here so that "hold" starts when the pads touch the cube, not a few
@@ -85,6 +102,9 @@ def observe_hold(left: Array, right: Array, cfg: ObserverConfig | None = None) -
     cfg = cfg or ObserverConfig()
     gap = float(finger_gap(left, right))
     ok = cfg.cube_edge - cfg.hold_delta < gap < cfg.cube_edge + cfg.hold_open_margin
+    if ok and cfg.hold_cube_distance is not None and ee_pos is not None and cube_pos is not None:
+        d = float(np.linalg.norm(np.asarray(ee_pos, float) - np.asarray(cube_pos, float)))
+        ok = d < cfg.hold_cube_distance
     return 0 if ok else 1
 
 
@@ -167,7 +187,7 @@ def observe(sensors: Mapping[str, Array], cfg: ObserverConfig | None = None) -> 
     b_quat = np.asarray(sensors[SENSOR_CUBE_B_QUAT], float)
     return {
         "reach": observe_reach(ee, a_pos, cfg),
-        "hold": observe_hold(left, right, cfg),
+        "hold": observe_hold(left, right, cfg, ee, a_pos),
         "preplace": observe_preplace(a_pos, a_quat, b_pos, b_quat, cfg),
         "placed": observe_placed(a_pos, a_quat, b_pos, b_quat, left, right, cfg),
     }
