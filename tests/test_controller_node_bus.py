@@ -109,7 +109,8 @@ def test_controller_node_memory_bus() -> None:
         empty = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
         assert empty.alternatives == [] and empty.weight_shares.shape == (0,)
         client.publish(KEYS.plan, plan())
-        time.sleep(0.05)
+        held = cmds.wait_for(0.1)  # the plan answers the state that was waiting for it
+        assert held is not None and held.episode == 0
         client.publish(KEYS.state, state(0.5))
         cmd = cmds.wait_for(0.5)
         assert cmd is not None and cmd.episode == 0 and cmd.robot == "r1"
@@ -123,10 +124,13 @@ def test_controller_node_memory_bus() -> None:
         assert cmds.wait_for(0.54) is not None
         assert node.controller.means  # warm-started means exist
         client.publish(KEYS.state, state(0.0, episode=1))
+        # the plan of episode 0 does not drive episode 1: the state waits for its own plan
+        assert cmds.wait_for(0.0, timeout=0.4) is None
+        client.publish(KEYS.plan, plan(episode=1))
         cmd1 = cmds.wait_for(0.0)
         assert cmd1 is not None and cmd1.episode == 1
         assert node.resets == 1
-        assert node.iterations == 3
+        assert node.iterations == 4
 
 
 def test_idle_command_zero() -> None:

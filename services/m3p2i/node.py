@@ -15,11 +15,16 @@ Pacing (``pace``):
     control period of wall time: a State arriving early waits for the period
     to end and the newest State at that moment is used.
 
-Without a plan (before the first one, or while the planner is idle: status
-``idle_success`` / ``idle_fail``) the node sends no command by default
-(``idle_command="none"``; the bridge holds the robot still when commands go
-stale); with ``idle_command="zero"`` it answers each State with a zero command,
-which keeps a lock-step bridge moving.
+Only a plan of the State's own episode is used (a plan of the previous
+episode carries its goal). Without one (before the first plan of an episode,
+or while the planner is idle: status ``idle_success`` / ``idle_fail``) the
+node sends no command by default (``idle_command="none"``; the bridge holds
+the robot still when commands go stale) and keeps that State: when a usable
+plan of its episode arrives before a newer State, the State is answered at
+once (a lock-step bridge waits for exactly that command, so the first step of
+an episode does not wait for the bridge's re-send). With
+``idle_command="zero"`` it answers such a State with a zero command, which
+keeps a lock-step bridge moving.
 
 A State whose ``episode`` differs from the previous one resets the controller
 (means, temperatures, warm start). Plans of an older episode than the newest
@@ -110,6 +115,11 @@ def _finite(x: Any) -> float:
     return float(np.clip(v, -WIRE_INF, WIRE_INF))
 
 
+def _usable(plan: Plan, state: State) -> bool:
+    """Whether ``plan`` drives the controller on ``state``: same episode, an action."""
+    return plan.episode == state.episode and plan.status == "action" and bool(plan.alternatives)
+
+
 @dataclass
 class _Snapshot:
     episode: int
@@ -168,6 +178,7 @@ class ControllerNode(Service):
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._latest: State | None = None
+        self._unanswered: State | None = None
         self._plan: Plan | None = None
         self._episode: int | None = None
         self._bound_keys: tuple[str, ...] = ()
@@ -214,10 +225,17 @@ class ControllerNode(Service):
             if self._plan is not None and plan.episode < self._plan.episode:
                 return
             self._plan = plan
+            held = self._unanswered
+            if held is None or self._latest is not None or not _usable(plan, held):
+                return
+            self._unanswered = None
+            self._latest = held
+        self._wake.set()
 
     def _on_state(self, state: State) -> None:
         with self._lock:
             self._latest = state
+            self._unanswered = None
         self._wake.set()
 
     def _take_state(self) -> State | None:
@@ -277,13 +295,17 @@ class ControllerNode(Service):
             self._episode = state.episode
         with self._lock:
             plan = self._plan
-        alternatives = list(plan.alternatives) if plan is not None else []
-        if plan is None or plan.status != "action" or not alternatives:
-            if self.options.idle_command == "zero":
-                zero = np.zeros(self.ccfg.nu)
-                self._publish(state, zero)
-                return zero
-            return None
+            if plan is None or not _usable(plan, state):
+                if self.options.idle_command == "none":
+                    if self._latest is None:
+                        self._unanswered = state  # answered when its plan arrives
+                    return None
+                plan = None
+        if plan is None:
+            zero = np.zeros(self.ccfg.nu)
+            self._publish(state, zero)
+            return zero
+        alternatives = list(plan.alternatives)
         t0 = time.perf_counter()
         bound, specs = self._skills(alternatives)
         state0 = self.scenario.rollout_state_from(state.qpos, state.qvel, state.sim_time)
