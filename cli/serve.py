@@ -60,6 +60,14 @@ def _parser(name: str, env: Mapping[str, str] | None = None) -> argparse.Argumen
     p = argparse.ArgumentParser(prog=f"m3p2i serve {name}", description=f"run the {name} service")
     add_bus_arguments(p)
     p.add_argument("--log-level", default="INFO")
+    p.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        help="lower this process's CPU priority by N (0-19) before the bus opens; "
+        "for services off the control path, so that bridge and controller come first "
+        "on a loaded machine",
+    )
     first = len(p._actions)
     if name in ("m3p2i", "worker"):
         from ..services import controller_nodes
@@ -71,6 +79,18 @@ def _parser(name: str, env: Mapping[str, str] | None = None) -> argparse.Argumen
         nodes.add_node_arguments(name, p)
     _env_defaults(p, first, os.environ if env is None else env)
     return p
+
+
+def _lower_priority(nice: int) -> None:
+    """Raise this process's niceness by ``nice`` (every thread started later inherits it).
+
+    Called before the bus opens, so that Zenoh's and the bus's threads run at
+    the lower priority too.
+    """
+    if not 0 <= nice <= 19:
+        raise UsageError("nice", f"must be in 0..19, got {nice}")
+    if nice:
+        os.nice(nice)
 
 
 def cmd_serve(name: str, argv: Sequence[str]) -> int:
@@ -85,6 +105,7 @@ def cmd_serve(name: str, argv: Sequence[str]) -> int:
 
     args = _parser(name).parse_args(list(argv))
     configure_logging(args.log_level.upper())
+    _lower_priority(args.nice)
     try:
         settings = settings_from_args(args)
     except ConfigError as err:

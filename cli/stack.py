@@ -21,7 +21,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -91,20 +91,44 @@ class EpisodeWatch:
     changed: threading.Event = field(default_factory=threading.Event)
 
 
+#: Where a local service listens as a peer: an ephemeral loopback port.
+LOCAL_PEER_LISTEN = "tcp/127.0.0.1:0"
+#: Niceness of the local services off the control path (the bridge waits only
+#: for the controller's command; observations and plans may trail a step).
+OFF_PATH_NICE = 10
+OFF_PATH = ("observer", "aip", "disturbance")
+
+
+def _peer_flags(endpoint: str) -> list[str]:
+    """Bus flags of a local child: a peer that joins through the router at ``endpoint``.
+
+    The router tells the peers about each other (gossip scouting) and they
+    connect directly on loopback, so a message between two local services
+    takes one hop instead of two through the router; services elsewhere
+    (a robot's bridge, ``zenoh-cli``) still reach everything through the router.
+    """
+    return ["--mode", "peer", "--connect", endpoint, "--listen", LOCAL_PEER_LISTEN]
+
+
 def child_command(service: str, endpoint: str, robot: str, extra: Sequence[str]) -> list[str]:
-    """The command line of one service process."""
+    """The command line of one service process.
+
+    A local peer (see :func:`_peer_flags`); the services of :data:`OFF_PATH`
+    run at niceness :data:`OFF_PATH_NICE`, so that on a machine with fewer
+    cores than busy threads the bridge and the controller (whose rollout
+    threads take every core) are scheduled first.
+    """
+    nice = ["--nice", str(OFF_PATH_NICE)] if service in OFF_PATH else []
     return [
         sys.executable,
         "-m",
         "m3p2i_aip.cli.main",
         "serve",
         service,
-        "--mode",
-        "client",
-        "--connect",
-        endpoint,
+        *_peer_flags(endpoint),
         "--robot",
         robot,
+        *nice,
         *extra,
     ]
 
@@ -273,9 +297,20 @@ def watch_seed(args: argparse.Namespace) -> int:
 
 
 def run_episode(
-    bus: Any, args: argparse.Namespace, seed: int, stack: Stack | None
+    bus: Any,
+    args: argparse.Namespace,
+    seed: int,
+    stack: Stack | None,
+    *,
+    on_state: Callable[[State], None] | None = None,
+    on_observation: Callable[[Observation], None] | None = None,
 ) -> dict[str, Any]:
-    """Reset the bridge for (case, seed) and follow the episode to its end."""
+    """Reset the bridge for (case, seed) and follow the episode to its end.
+
+    ``on_state`` / ``on_observation`` also see every State / Observation of
+    the episode (on the subscriptions' threads), so that a benchmark measures
+    through the same subscriptions instead of adding its own.
+    """
     rk = _robot_keys(args.robot)
     args._current_seed = seed
     reply = bus.get_one(
@@ -288,8 +323,10 @@ def run_episode(
         raise UsageError("reset", reply.error)
     watch = EpisodeWatch(episode=reply.episode)
 
-    def on_state(msg: State) -> None:
+    def on_state_msg(msg: State) -> None:
         if msg.episode == watch.episode:
+            if on_state is not None:
+                on_state(msg)
             with watch.lock:
                 watch.state = msg
                 watch.recent[round(msg.sim_time, 6)] = msg
@@ -298,7 +335,11 @@ def run_episode(
             watch.changed.set()
 
     def on_obs(msg: Observation) -> None:
-        if msg.episode == watch.episode and msg.values.get("goal") == 0 and not watch.goal_reached:
+        if msg.episode != watch.episode:
+            return
+        if on_observation is not None:
+            on_observation(msg)
+        if msg.values.get("goal") == 0 and not watch.goal_reached:
             watch.goal_time = round(msg.sim_time, 6)  # the episode ends at this state
             watch.goal_reached = True
             watch.changed.set()
@@ -324,7 +365,7 @@ def run_episode(
                         watch.seen.append(a.action)
 
     subs = [
-        bus.subscribe(rk.state, State, on_state, queue_size=256),
+        bus.subscribe(rk.state, State, on_state_msg, queue_size=256),
         bus.subscribe(rk.observation, Observation, on_obs, queue_size=256),
         bus.subscribe(rk.plan, Plan, on_plan),
     ]
