@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import argparse
 import threading
+from collections.abc import Callable
 
 from ..cli.stack import Stack, child_command, run_episode, wait_for_tokens
 from ..schemas import keys
-from ..schemas.messages import Plan, PlanAlternative, State
+from ..schemas.messages import Observation, Plan, PlanAlternative, State
 from ..services.loop import EpisodeResult
 from ..services.runtime import BusSettings, Router, open_bus
 from .netutil import free_loopback_endpoint
@@ -67,9 +68,25 @@ class StackRunner:
             self.aip.close()
             self.aip = None
 
-    def run(self, case: str, skill: str, seed: int) -> EpisodeResult:
-        """One lock-step episode of ``case`` with ``skill`` and start ``seed``."""
+    def prepare(self, skill: str) -> None:
+        """Start (or stop) the AIP process as ``skill`` needs, before an episode is timed."""
         self._use_aip(skill == "aip")
+
+    def run(
+        self,
+        case: str,
+        skill: str,
+        seed: int,
+        *,
+        on_state: Callable[[State], None] | None = None,
+        on_observation: Callable[[Observation], None] | None = None,
+    ) -> EpisodeResult:
+        """One lock-step episode of ``case`` with ``skill`` and start ``seed``.
+
+        ``on_state`` / ``on_observation`` see the episode's messages (see
+        :func:`~m3p2i_aip.cli.stack.run_episode`).
+        """
+        self.prepare(skill)
         args = argparse.Namespace(
             scenario="push-pull", case=case, timeout=self.timeout, quiet=True, robot=self.robot,
             clock="lockstep", workers=0, listen=self.endpoint, seed=seed,
@@ -82,7 +99,9 @@ class StackRunner:
             )
             publisher.start()
         try:
-            doc = run_episode(self.bus, args, seed, self.stack)
+            doc = run_episode(
+                self.bus, args, seed, self.stack, on_state=on_state, on_observation=on_observation
+            )
         finally:
             stop.set()
             if publisher is not None:
@@ -101,32 +120,44 @@ class StackRunner:
         )
 
     def _publish_fixed(self, skill: str, stop: threading.Event) -> None:
-        """Publish the fixed plan for the current episode until ``stop`` (every 0.2 s)."""
+        """Publish the fixed plan for the current episode until ``stop``.
+
+        At once on the first State of each episode (the controller waits for a
+        plan of the State's own episode), then every 0.2 s as the AIP would.
+        """
         latest: dict[str, State] = {}
-        sub = self.bus.subscribe(
-            self.rk.state, State, lambda s: latest.__setitem__("s", s), latest_only=True
-        )
+        fresh = threading.Event()
+
+        def on_state(st: State) -> None:
+            old = latest.get("s")
+            latest["s"] = st
+            if old is None or old.episode != st.episode:
+                fresh.set()
+
+        sub = self.bus.subscribe(self.rk.state, State, on_state, latest_only=True)
         try:
-            while not stop.wait(0.2):
+            while not stop.is_set():
+                fresh.wait(0.2)
+                fresh.clear()
                 st = latest.get("s")
-                if st is None:
-                    continue
-                goal = [float(x) for x in st.extras["goal"][:2]]
-                alts = [
-                    PlanAlternative(action=a, params={"obj": "box", "goal": goal}, cost=a)
-                    for a in FIXED[skill]
-                ]
-                self._plan_pub.put(
-                    Plan(
-                        robot=self.robot,
-                        episode=st.episode,
-                        status="action",
-                        alternatives=alts,
-                        sim_time=st.sim_time,
-                    )
-                )
+                if st is not None and not stop.is_set():
+                    self._plan_pub.put(self._fixed_plan(skill, st))
         finally:
             sub.close()
+
+    def _fixed_plan(self, skill: str, st: State) -> Plan:
+        goal = [float(x) for x in st.extras["goal"][:2]]
+        alts = [
+            PlanAlternative(action=a, params={"obj": "box", "goal": goal}, cost=a)
+            for a in FIXED[skill]
+        ]
+        return Plan(
+            robot=self.robot,
+            episode=st.episode,
+            status="action",
+            alternatives=alts,
+            sim_time=st.sim_time,
+        )
 
     def close(self) -> None:
         self._use_aip(False)

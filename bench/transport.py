@@ -1,16 +1,21 @@
 """``m3p2i bench transport``: what the distributed stack costs on loopback.
 
-1. Per-hop latency of each message type through the router: a publisher
-   process sends State, Command, Observation and Plan messages (the stack's
-   own models and codec) at 100 Hz; this process subscribes through the
-   runtime (decode + validation + handler thread, as every service does) and
-   takes the one-way latency from the message's wall time (one host, one
-   clock).
+1. Per-hop latency of each message type, in two topologies: ``router``
+   (clients; publisher -> router -> subscriber) and ``peer`` (peers that
+   find each other through the router and connect directly, as the local
+   stack of ``m3p2i up`` does). A publisher process sends State, Command,
+   Observation and Plan messages (the stack's own models and codec) at
+   100 Hz; this process subscribes through the runtime (decode + validation
+   + handler thread, as every service does) and takes the one-way latency
+   from the message's wall time (one host, one clock). Plain zenoh-python
+   with the same session configuration and 8-byte payloads is measured in
+   the same run as the floor.
 2. The stack in lock-step: one push-pull episode; per control step the
    state -> observation hop (observer) and the state -> command hop
    (controller, which includes its own iteration; the iteration time it
    reports is subtracted to give the transport overhead).
-3. The controller rate in the stack (control steps per wall second) against
+3. The controller rate in the stack (control steps per wall second, from
+   the reset to the end of the episode; the services are up before) against
    the same episode in-process.
 """
 
@@ -21,10 +26,11 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from ..cli.stack import LOCAL_PEER_LISTEN
 from ..schemas.messages import (
     Command,
     ControllerState,
@@ -35,8 +41,11 @@ from ..schemas.messages import (
     PlanAlternative,
     State,
 )
-from ..services.runtime import BusSettings, Publisher, Router, open_bus
+from ..services.runtime import BusSettings, Publisher, Router, open_bus, to_zenoh_config
 from .netutil import free_loopback_endpoint
+
+Topology = Literal["router", "peer"]
+TOPOLOGIES: tuple[Topology, ...] = ("router", "peer")
 
 SAMPLES = {
     "state": lambda: State(
@@ -69,19 +78,37 @@ def _pct(values: list[float]) -> dict[str, float]:
     }
 
 
+def hop_settings(topology: Topology, endpoint: str, service_id: str) -> BusSettings:
+    """Bus settings of one end of a measured hop.
+
+    ``router``: a client of the router at ``endpoint`` (every message goes
+    publisher -> router -> subscriber); ``peer``: a peer that finds the others
+    through the router (gossip) and listens on loopback, so that publisher and
+    subscriber connect directly (the topology of the local stack, see
+    :data:`~m3p2i_aip.cli.stack.LOCAL_PEER_LISTEN`).
+    """
+    if topology == "router":
+        return BusSettings(mode="client", connect=[endpoint], service_id=service_id)
+    return BusSettings(
+        mode="peer", connect=[endpoint], listen=[LOCAL_PEER_LISTEN], service_id=service_id
+    )
+
+
 def publish_main(argv: list[str]) -> int:
-    """The publisher process: ``--connect EP --kind K --count N --rate HZ``."""
+    """The publisher process: ``--connect EP --topology T --kind K --count N --rate HZ``."""
     p = argparse.ArgumentParser()
     p.add_argument("--connect", required=True)
+    p.add_argument("--topology", choices=TOPOLOGIES, default="router")
     p.add_argument("--kind", required=True, choices=[*sorted(SAMPLES), "raw"])
     p.add_argument("--count", type=int, default=500)
     p.add_argument("--rate", type=float, default=100.0)
     a = p.parse_args(argv)
+    settings = hop_settings(a.topology, a.connect, "pub")
     if a.kind == "raw":
-        return _publish_raw(a.connect, a.count, a.rate)
-    with open_bus(BusSettings(mode="client", connect=[a.connect], service_id="pub")) as bus:
+        return _publish_raw(settings, a.count, a.rate)
+    with open_bus(settings) as bus:
         pub: Publisher[Message] = bus.publisher(f"m3p2i/bench/{a.kind}", MODELS[a.kind])
-        time.sleep(1.0)  # let the subscriber's interest propagate
+        time.sleep(1.0)  # let the subscriber's interest (and a direct peer link) propagate
         period = 1.0 / a.rate
         nxt = time.perf_counter()
         for _ in range(a.count):
@@ -93,26 +120,16 @@ def publish_main(argv: list[str]) -> int:
     return 0
 
 
-def _raw_config(connect: list[str] | None = None, listen: list[str] | None = None) -> Any:
-    import json
+def _publish_raw(settings: BusSettings, count: int, rate: float) -> int:
+    """Plain zenoh-python, no codec: 8-byte timestamps (the transport's floor).
 
-    import zenoh
-
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps("client" if connect else "peer"))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    if connect:
-        cfg.insert_json5("connect/endpoints", json.dumps(connect))
-    return cfg
-
-
-def _publish_raw(connect: str, count: int, rate: float) -> int:
-    """Plain zenoh-python, no codec: 8-byte timestamps (the transport's floor)."""
+    The session has the same configuration as the runtime's (to_zenoh_config).
+    """
     import struct
 
     import zenoh
 
-    session = zenoh.open(_raw_config([connect]))
+    session = zenoh.open(to_zenoh_config(settings))
     try:
         pub = session.declare_publisher("m3p2i/bench/raw")
         time.sleep(1.0)
@@ -128,13 +145,19 @@ def _publish_raw(connect: str, count: int, rate: float) -> int:
     return 0
 
 
-def _raw_hop(endpoint: str, count: int) -> dict[str, Any]:
+def _publisher(endpoint: str, topology: Topology, kind: str, count: int) -> None:
+    cmd = [sys.executable, "-m", "m3p2i_aip.bench.transport", "--connect", endpoint,
+           "--topology", topology, "--kind", kind, "--count", str(count)]  # fmt: skip
+    subprocess.run(cmd, check=True, timeout=60 + count / 50)
+
+
+def _raw_hop(endpoint: str, topology: Topology, count: int) -> dict[str, Any]:
     import struct
 
     import zenoh
 
     lat: list[float] = []
-    session = zenoh.open(_raw_config([endpoint]))
+    session = zenoh.open(to_zenoh_config(hop_settings(topology, endpoint, "bench-raw")))
     try:
 
         def on_sample(sample: Any) -> None:
@@ -142,35 +165,38 @@ def _raw_hop(endpoint: str, count: int) -> dict[str, Any]:
             lat.append((time.time() - t0) * 1e3)
 
         sub = session.declare_subscriber("m3p2i/bench/raw", on_sample)
-        cmd = [sys.executable, "-m", "m3p2i_aip.bench.transport", "--connect", endpoint,
-               "--kind", "raw", "--count", str(count)]  # fmt: skip
-        subprocess.run(cmd, check=True, timeout=60 + count / 50)
+        _publisher(endpoint, topology, "raw", count)
         sub.undeclare()
     finally:
         session.close()
     return _pct(lat) if lat else {"n": 0}
 
 
-def measure_hops(count: int = 500) -> dict[str, Any]:
-    """One-way latency per message type, publisher process -> router -> this process."""
+def measure_hops(count: int = 500, topologies: tuple[Topology, ...] = TOPOLOGIES) -> dict[str, Any]:
+    """One-way latency per message type, publisher process -> subscriber in this process.
+
+    Per topology (see :func:`hop_settings`): our runtime (codec, validation,
+    handler thread) for each message type, then plain zenoh-python with the
+    same session configuration, in the same run.
+    """
     endpoint = free_loopback_endpoint()
     out: dict[str, Any] = {}
-    with (
-        Router(BusSettings(mode="router", listen=[endpoint])),
-        open_bus(BusSettings(mode="client", connect=[endpoint], service_id="bench")) as bus,
-    ):
-        for kind, model in MODELS.items():
-            lat: list[float] = []
+    with Router(BusSettings(mode="router", listen=[endpoint])):
+        for topology in topologies:
+            res: dict[str, Any] = {}
+            with open_bus(hop_settings(topology, endpoint, "bench")) as bus:
+                for kind, model in MODELS.items():
+                    lat: list[float] = []
 
-            def on_msg(m: Message, lat: list[float] = lat) -> None:
-                lat.append((time.time() - m.wall_time) * 1e3)
+                    def on_msg(m: Message, lat: list[float] = lat) -> None:
+                        lat.append((time.time() - m.wall_time) * 1e3)
 
-            bus.subscribe(f"m3p2i/bench/{kind}", model, on_msg)
-            cmd = [sys.executable, "-m", "m3p2i_aip.bench.transport", "--connect", endpoint,
-                   "--kind", kind, "--count", str(count)]  # fmt: skip
-            subprocess.run(cmd, check=True, timeout=60 + count / 50)
-            out[kind] = _pct(lat) if lat else {"n": 0}
-        out["raw_zenoh"] = _raw_hop(endpoint, count)
+                    sub = bus.subscribe(f"m3p2i/bench/{kind}", model, on_msg)
+                    _publisher(endpoint, topology, kind, count)
+                    sub.close()
+                    res[kind] = _pct(lat) if lat else {"n": 0}
+            res["raw_zenoh"] = _raw_hop(endpoint, topology, count)
+            out[topology] = res
     return out
 
 
@@ -204,11 +230,8 @@ def measure_stack(seed: int = 0, case: str = "middle-corner") -> dict[str, Any]:
         if t0 is not None:
             cmd_hop.append((time.time() - t0) * 1e3)
 
-    subs = [
-        runner.bus.subscribe(rk.state, State, on_state),
-        runner.bus.subscribe(rk.observation, Observation, on_obs),
-        runner.bus.subscribe(rk.cmd, Command, on_cmd),
-    ]
+    # states and observations through the episode's own subscriptions (no second decode)
+    subs = [runner.bus.subscribe(rk.cmd, Command, on_cmd, queue_size=256)]
     stop = threading.Event()
 
     def poll() -> None:
@@ -225,8 +248,9 @@ def measure_stack(seed: int = 0, case: str = "middle-corner") -> dict[str, Any]:
     poller = threading.Thread(target=poll, daemon=True)
     poller.start()
     try:
+        runner.prepare("aip")  # the AIP process starts before the episode is timed
         t0 = time.perf_counter()
-        res = runner.run(case, "aip", seed)
+        res = runner.run(case, "aip", seed, on_state=on_state, on_observation=on_obs)
         stack_wall = time.perf_counter() - t0
     finally:
         stop.set()
@@ -248,11 +272,17 @@ def measure_stack(seed: int = 0, case: str = "middle-corner") -> dict[str, Any]:
         "state_to_observation": _pct(obs_hop),
         "state_to_command": cmd,
         "controller_iteration_ms_median": round(iteration, 3),
+        "inprocess_iteration_ms_median": ref.iteration_ms_median,
         "state_to_command_overhead_p50_ms": round(cmd["p50_ms"] - iteration, 3),
         "stack_steps_per_s": round(stack_rate, 2),
         "inprocess_steps_per_s": round(inproc_rate, 2),
         "rate_ratio": round(stack_rate / inproc_rate, 3),
-        "episode": {"stack_success": res.success, "inprocess_success": ref.success},
+        "episode": {
+            "stack_success": res.success,
+            "inprocess_success": ref.success,
+            "stack_sim_s": res.time,
+            "inprocess_sim_s": round(ref.time, 4),
+        },
     }
 
 
