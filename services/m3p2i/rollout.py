@@ -7,10 +7,18 @@ The rollout model is the controller's own (coarser than the world's).
 If the rollout model's timestep is finer than the control step ``dt``, each
 control is held for ``substeps = dt / timestep`` physics steps and the state
 is read at the end of each control step.
+
+Each batch is split into ``chunks_per_thread`` chunks per thread (default 2)
+instead of mujoco.rollout's default of 10 per thread: on this project's
+2-core machine 400 push-pull rollouts on 2 threads took 1.07 to 1.10 x the
+single-thread time / 2 with 20 chunks and 1.02 to 1.05 x with 4 (every chunk
+is a hand-off to a pool thread). Fewer chunks balance less finely; 2 per
+thread keeps one chunk of slack for a thread that finishes early.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -81,7 +89,10 @@ class RolloutBackend:
         dt: float,
         max_batch: int,
         nthread: int | None = None,
+        chunks_per_thread: int = 2,
     ) -> None:
+        if chunks_per_thread < 1:
+            raise ValueError("chunks_per_thread must be >= 1")
         if nthread is None:
             nthread = os.cpu_count() or 1
         if nthread < 1:
@@ -98,6 +109,7 @@ class RolloutBackend:
         self.dt = dt
         self.max_batch = max_batch
         self.nthread = nthread
+        self.chunks_per_thread = chunks_per_thread
         self.nstate = mujoco.mj_stateSize(model, _SPEC)
         self.slices = state_slices(model)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
@@ -149,6 +161,7 @@ class RolloutBackend:
             sensordata=sensor,
             nstep=self._nstep,
             skip_checks=True,
+            chunk_size=max(1, math.ceil(M / (self.nthread * self.chunks_per_thread))),
         )
         s = self.substeps
         st = state[:, s - 1 :: s]
