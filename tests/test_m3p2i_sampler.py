@@ -37,3 +37,32 @@ def test_deterministic_by_seed_and_fresh_per_draw():
     np.testing.assert_array_equal(x1, b.sample(10))
     assert not np.allclose(x1, x2)
     assert not np.allclose(x1, c.sample(10))
+
+
+def test_scrambled_halton_is_scipys_stream():
+    # the table-driven generator draws the points of scipy's scrambled Halton
+    # (same permutations from the same seed), across digit-group boundaries
+    from m3p2i_aip.services.m3p2i.sampler import ScrambledHalton
+    from scipy.stats import qmc
+
+    ours = ScrambledHalton(15, seed=3)
+    ref = qmc.Halton(d=15, scramble=True, seed=3)
+    for n in (1, 300, 4096, 700):
+        np.testing.assert_allclose(ours.random(n), ref.random(n), rtol=0, atol=1e-15)
+
+
+def test_scrambled_halton_matches_the_digit_definition_at_large_indices():
+    from m3p2i_aip.services.m3p2i.sampler import ScrambledHalton
+
+    h = ScrambledHalton(6, seed=1)
+    for start in (4090, 83_000, 10**7, 10**12):
+        h.index = start
+        got = h.random(5)
+        for a, k in enumerate(range(start, start + 5)):
+            for j, b in enumerate(h.bases):
+                v, kk = 0.0, k
+                for i, perm in enumerate(h.perms[j]):
+                    v += perm[kk % b] * float(b) ** -(i + 1)
+                    kk //= b
+                assert abs(got[a, j] - v) < 1e-15
+    assert ((got >= 0) & (got < 1)).all()
