@@ -55,23 +55,29 @@ class CostWeights(BaseModel):
     goal_yaw: float = 0.0
 
 
-def _eps_norm(v: Array) -> Array:
-    out: Array = np.sqrt(np.einsum("...i,...i->...", v, v) + 1e-12)
+def _norm(x: Array, y: Array) -> Array:
+    """sqrt(x^2 + y^2 + 1e-12), elementwise: the (never zero) length of (x, y)."""
+    out: Array = np.sqrt(x * x + y * y + 1e-12)
     return out
 
 
 def _common(traj: Trajectory, goal: Array, w: CostWeights) -> tuple[Array, Array]:
-    """(dist + ori cost, cos theta), both (K, T)."""
-    p_r = traj.qpos[..., ROBOT]
-    p_o = traj.qpos[..., BOX]
-    r_o = p_r - p_o
-    g_o = goal - p_o
-    d_ro = _eps_norm(r_o)
-    d_og = _eps_norm(g_o)
-    cos_t = np.einsum("...i,...i->...", r_o, g_o) / (d_ro * d_og)
-    base = (
-        w.robot_box * d_ro + w.box_goal * d_og + w.ori * phi_planar(traj.qpos[..., YAW], w.goal_yaw)
-    )
+    """(dist + ori cost, cos theta), both (K, T).
+
+    Written per component on (K, T) arrays (no (K, T, 2) temporaries): the
+    costs run every controller iteration on every sample.
+    """
+    q = traj.qpos
+    ox, oy = q[..., BOX.start], q[..., BOX.start + 1]
+    rx, ry = q[..., ROBOT.start] - ox, q[..., ROBOT.start + 1] - oy
+    gx, gy = goal[0] - ox, goal[1] - oy
+    d_ro = _norm(rx, ry)
+    d_og = _norm(gx, gy)
+    cos_t = (rx * gx + ry * gy) / (d_ro * d_og)
+    base = w.robot_box * d_ro
+    base += w.box_goal * d_og
+    if w.ori:
+        base += w.ori * phi_planar(q[..., YAW], w.goal_yaw)
     return base, cos_t
 
 
@@ -97,14 +103,13 @@ def pull_cost(
     Returns (K, T) step costs.
     """
     base, cos_t = _common(traj, goal, w)
-    p_r = traj.qpos[..., ROBOT]
-    p_o = traj.qpos[..., BOX]
-    u = traj.ctrl[..., 0:2]
-    o_r = p_o - p_r
-    d = _eps_norm(o_r)
-    toward = np.einsum("...i,...i->...", o_r, u) / (d * _eps_norm(u))
-    near = d < w.act_pull_range
-    act = w.act_pull * np.where(near, np.maximum(toward, 0.0), 0.0)
+    q = traj.qpos
+    ox = q[..., BOX.start] - q[..., ROBOT.start]
+    oy = q[..., BOX.start + 1] - q[..., ROBOT.start + 1]
+    ux, uy = traj.ctrl[..., 0], traj.ctrl[..., 1]
+    d = _norm(ox, oy)
+    toward = (ox * ux + oy * uy) / (d * _norm(ux, uy))
+    act = w.act_pull * np.where(d < w.act_pull_range, np.maximum(toward, 0.0), 0.0)
     effort = w.suction * traj.ctrl[..., 2] * suction_fraction(d, touch, reach)
     out: Array = base + w.align_pull * np.maximum(-cos_t, 0.0) + act + effort
     return out
@@ -119,7 +124,8 @@ def dyn_obstacle_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     pos = np.asarray(env.values["dyn_pos"], dtype=np.float64)[:2]
     vel = np.asarray(env.values.get("dyn_vel", np.zeros(2)), dtype=np.float64)[:2]
     pred = pos + steps[:, None] * vel  # (T, 2)
-    dist = _eps_norm(traj.qpos[..., ROBOT] - pred)
+    q = traj.qpos
+    dist = _norm(q[..., ROBOT.start] - pred[:, 0], q[..., ROBOT.start + 1] - pred[:, 1])
     out: Array = w.dyn_obs * np.exp(-dist)
     return out
 

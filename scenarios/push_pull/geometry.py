@@ -11,9 +11,14 @@ __all__ = ["phi_axes", "phi_planar", "quat_to_mat", "yaw_mat"]
 
 
 def phi_planar(yaw: Array | float, goal_yaw: float = 0.0) -> Array:
-    """phi for frames rotated about z only: 2 - 2 max(|cos d|, |sin d|), d = yaw - goal_yaw."""
+    """phi for frames rotated about z only: 2 - 2 max(|cos d|, |sin d|), d = yaw - goal_yaw.
+
+    Computed as 2 - 2 cos(e), e = the distance of d to the nearest multiple of
+    pi / 2 (the same value: max(|cos d|, |sin d|) = cos e), one cosine instead of two.
+    """
     d = np.asarray(yaw, dtype=np.float64) - goal_yaw
-    out: Array = 2.0 - 2.0 * np.maximum(np.abs(np.cos(d)), np.abs(np.sin(d)))
+    e = d - (np.pi / 2) * np.rint(d * (2 / np.pi))
+    out: Array = 2.0 - 2.0 * np.cos(e)
     return out
 
 

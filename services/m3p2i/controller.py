@@ -110,6 +110,13 @@ class StepResult:
     extra: dict[str, float] = field(default_factory=dict)
 
 
+def _weighted_sum(weights: Array, controls: Array) -> Array:
+    """sum_k w_k V_k: weights (K,), controls (K, T, nu) -> (T, nu) (one matrix product)."""
+    k, t, nu = controls.shape
+    out: Array = (weights @ controls.reshape(k, t * nu)).reshape(t, nu)
+    return out
+
+
 def _shift(seq: Array) -> Array:
     """Back-shift a (T, nu) sequence by one step, repeating the last entry."""
     out = np.empty_like(seq)
@@ -180,11 +187,11 @@ class M3P2I:
             if alt.key not in self.means:
                 self.means[alt.key] = self.u.copy()
                 self.betas[alt.key] = self.cfg.beta_init
-            sl = slice(i * K, (i + 1) * K)
+            block = controls[i * K : (i + 1) * K]
             lo, hi = self._bounds(alt)
-            block = self.means[alt.key][None] + eps[sl]
+            np.add(eps[i * K : (i + 1) * K], self.means[alt.key], out=block)
             block[-1] = self.means[alt.key]
-            controls[sl] = np.clip(block, lo, hi)
+            np.clip(block, lo, hi, out=block)
             groups.append(Group(alt.key, i * K, (i + 1) * K))
         return controls, groups
 
@@ -202,12 +209,12 @@ class M3P2I:
             res = self._weights(total[g.start : g.stop], self.betas[g.key])
             self.betas[g.key] = res.beta
             if res.finite:
-                self.means[g.key] = np.einsum("k,ktu->tu", res.weights, controls[g.start : g.stop])
+                self.means[g.key] = _weighted_sum(res.weights, controls[g.start : g.stop])
             reports.append(AlternativeReport(g.key, 0.0, res.rho, res.eta, res.beta))
         blend = self._weights(total, self.beta_blend)
         self.beta_blend = blend.beta
         if blend.finite:
-            target = np.einsum("k,ktu->tu", blend.weights, controls)
+            target = _weighted_sum(blend.weights, controls)
             a = self.cfg.alpha_u
             self.u = (1.0 - a) * self.u + a * target
             for rep, g in zip(reports, groups, strict=True):
