@@ -83,3 +83,49 @@ def test_obstacle_bounces_and_contacts_are_counted():
     w2 = PushPullWorld(ArenaConfig(), Start(dyn_pos=(3.5, 0.0), dyn_heading=0.0, dyn_speed=1.0))
     w2.step(np.zeros(3), 1.0)
     assert w2.dyn_vel[0] < 0 and abs(w2.dyn_pos()[0]) <= 3.75 + 1e-9
+
+
+def test_rollout_model_collides_through_its_pairs_only():
+    # explicit pairs, no broad phase: every geom has contype = conaffinity = 0
+    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    assert not m.geom_contype.any() and not m.geom_conaffinity.any()
+    names = {
+        frozenset((m.geom(int(a)).name, m.geom(int(b)).name))
+        for a, b in zip(m.pair_geom1, m.pair_geom2, strict=True)
+    }
+    assert len(names) == m.npair == 23
+    assert {frozenset(("robot", "box")), frozenset(("box_corner0", "wall_px"))} <= names
+    # the robot 1 cm into the box's face: a contact along x through the pair
+    d = mujoco.MjData(m)
+    d.qpos[:] = [0.0, 0.0, 0.39, 0.0, 0.0]
+    mujoco.mj_forward(m, d)
+    assert d.ncon >= 1
+    for c in d.contact[: d.ncon]:
+        assert abs(c.dist + 0.01) < 1e-6
+        np.testing.assert_allclose(np.abs(c.frame[:3]), [1.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_chunking_does_not_change_the_rollouts():
+    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    d = mujoco.MjData(m)
+    d.qpos[:] = [3.35, 0.0, 3.75, 0.0, 0.0]
+    mujoco.mj_forward(m, d)
+    s0 = get_state(m, d)
+    controls = np.random.default_rng(1).uniform(-3, 3, (40, 15, 3))
+    controls[..., 2] = 0.0
+    outs = []
+    for chunks in (1, 2, 10):
+        with RolloutBackend(m, 15, 0.05, 40, nthread=2, chunks_per_thread=chunks) as b:
+            outs.append(b.run(s0, controls).qpos.copy())
+    np.testing.assert_array_equal(outs[0], outs[1])
+    np.testing.assert_array_equal(outs[0], outs[2])
+
+
+def test_fidelity_of_the_rollout_model_in_the_open_and_pushing():
+    from m3p2i_aip.scenarios.push_pull.fidelity import STATES, compare
+
+    xml = build_mjcf(ArenaConfig(), "rollout")
+    rows = compare({"rollout": xml}, {k: STATES[k] for k in ("free", "push")}, warmup=2, stride=10)
+    by = {r.state: r for r in rows}
+    assert by["free"].box_error_mean < 0.01 and by["free"].cost_rank_corr > 0.95
+    assert by["push"].cost_rank_corr > 0.8 and by["push"].box_error_mean < 0.6

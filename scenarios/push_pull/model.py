@@ -1,12 +1,25 @@
 """MJCF builders for the push-pull world and its coarser rollout model.
 
 The world model is faithful: a free-jointed box resting on the floor with
-friction, thick walls, a fine timestep. The rollout model is built for speed:
+friction, thick walls, a fine timestep. The rollout model is
+built for speed:
 the box moves on planar joints (x, y, yaw) with joint friction standing in for
 floor friction, no floor contacts, frictionless (condim 1) contacts, a coarse
-timestep with a lean solver, and the walls replaced by joint limits on the
-robot and box positions (a box-wall contact costs four friction-cone contacts
-a step and tunnels at a 0.05 s step; a limit is one row and cannot tunnel).
+timestep with a lean solver, and the walls as four half-spaces that touch the
+box only through four small spheres at its corners (two sphere-plane contacts
+against a wall instead of four box-plane ones; a half-space cannot be
+tunnelled through at a 0.05 s step); joint limits just beyond the walls are a
+backstop.
+
+Collisions are explicit ``<pair>`` elements (robot-box, robot-obstacle,
+box-obstacle, robot-walls, box corners-walls) with every geom's
+contype/conaffinity 0, so there is no broad phase and no pair filtering at
+all: 23 fixed pair tests a step, the same contacts as the contype/conaffinity
+groups this model had before, 16 to 22 % cheaper a step (measured on the
+controller's own samples, single thread, process CPU time). A sphere robot
+instead of the cylinder was a further 20 % in contact and predicted the box
+better open-loop, but did worse in closed loop (docs/architecture.md).
+
 Both share the robot: a cylinder on two slide joints (x, y) with velocity
 actuators, and a suction actuator: a force along a spatial tendon between the robot's and
 the box's centres, full (``suction_gain``) at contact and fading linearly to
@@ -29,13 +42,20 @@ Variant = Literal["world", "rollout"]
 
 _ROBOT_GROUP = 'contype="2" conaffinity="2"'
 _SOLID = 'contype="3" conaffinity="3"'
-# Rollout model: walls (bits 4, 8) touch the robot (bits 2, 4) and the box's
-# corner spheres (bit 8); the box geom itself (bit 2) touches only the robot
-# and the fixed obstacle. A box against a wall then makes two sphere-plane
-# contacts instead of four box-plane ones.
-_R_ROBOT = 'contype="6" conaffinity="6"'
-_R_WALL = 'contype="12" conaffinity="12"'
-_R_CORNER = 'contype="8" conaffinity="8"'
+# Rollout model: no geom collides by type/affinity; the pairs below are all.
+_R_NONE = 'contype="0" conaffinity="0"'
+_R_WALLS = ("wall_px", "wall_nx", "wall_py", "wall_ny")
+_R_CORNERS = tuple(f"box_corner{i}" for i in range(4))
+# A box against a wall makes two sphere-plane contacts (its corner spheres)
+# instead of four box-plane ones; the box geom itself touches only the robot
+# and the fixed obstacle.
+_R_PAIRS: tuple[tuple[str, str], ...] = (
+    ("robot", "box"),
+    ("robot", "fixed_obstacle"),
+    ("box", "fixed_obstacle"),
+    *(("robot", w) for w in _R_WALLS),
+    *((c, w) for c in _R_CORNERS for w in _R_WALLS),
+)
 
 
 def _walls(c: ArenaConfig) -> str:
@@ -77,7 +97,7 @@ def _wall_planes(c: ArenaConfig) -> str:
     }
     return "\n    ".join(
         f'<geom name="{n}" type="plane" pos="{p}" size="5 5 0.1" axisangle="{axis[n]} {angle[n]}" '
-        f"{_R_WALL}/>"
+        f"{_R_NONE}/>"
         for n, p, _ in planes
     )
 
@@ -105,7 +125,10 @@ def build_mjcf(
     lim_box = c.wall_inner - bx + 0.05
     if variant == "world":
         defaults = ""
+        pair_default = ""
+        contact = ""
         robot_contact = _ROBOT_GROUP
+        obstacle_contact = _SOLID
         corners = ""
         walls = _walls(c)
         robot_range = ""
@@ -139,13 +162,20 @@ def build_mjcf(
             f'<joint name="box_yaw" type="hinge" axis="0 0 1" frictionloss="{mu_n * bx / 2:.4f}" '
             'damping="0.05"/>'
         )
-        box_contact = _ROBOT_GROUP
+        box_contact = _R_NONE
         defaults = 'condim="1"'
-        robot_contact = _R_ROBOT
+        robot_contact = _R_NONE
+        obstacle_contact = _R_NONE
+        pair_default = '<pair condim="1" solref="0.02 1" solimp="0.95 0.99 0.001"/>'
+        contact = (
+            "<contact>"
+            + "".join(f'<pair geom1="{a}" geom2="{b}"/>' for a, b in _R_PAIRS)
+            + "</contact>"
+        )
         rs = 0.02
         corners = "".join(
             f'<geom name="box_corner{i}" type="sphere" size="{rs}" density="0" '
-            f'pos="{sx * (bx - rs)} {sy * (by - rs)} 0" {_R_CORNER}/>'
+            f'pos="{sx * (bx - rs)} {sy * (by - rs)} 0" {_R_NONE}/>'
             for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)))
         )
         walls = _wall_planes(c)
@@ -161,12 +191,13 @@ def build_mjcf(
   {option}
   <default>
     <geom {defaults} friction="{c.box_friction} 0.005 0.0001" solref="0.02 1" solimp="0.95 0.99 0.001"/>
+    {pair_default}
   </default>
   <worldbody>
     {floor}
     {walls}
     <geom name="fixed_obstacle" type="box" pos="{c.fixed_obstacle_pos[0]} {c.fixed_obstacle_pos[1]} {fo[2] / 2}"
-          size="{fo[0] / 2} {fo[1] / 2} {fo[2] / 2}" rgba=".3 .3 .8 1" {_SOLID}/>
+          size="{fo[0] / 2} {fo[1] / 2} {fo[2] / 2}" rgba=".3 .3 .8 1" {obstacle_contact}/>
     {goal_marker}
     <body name="robot" pos="0 0 {z_robot}">
       <joint name="robot_x" type="slide" axis="1 0 0" {robot_range}/>
@@ -184,6 +215,7 @@ def build_mjcf(
     </body>
     {dyn}
   </worldbody>
+  {contact}
   <tendon>
     <spatial name="suction">
       <site site="robot_center"/>
