@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from m3p2i_aip.scenarios.base import CostSpec, EnvState, SensorLayout, Trajectory
 from m3p2i_aip.scenarios.pick_place import costs, geometry, observer, scene
+from m3p2i_aip.scenarios.pick_place.arm import HOME_Q, JOINT_LIMITS
 
 DOWN = (0.0, 1.0, 0.0, 0.0)  # 180 deg about x: body z points down
 IDENT = (1.0, 0.0, 0.0, 0.0)
@@ -61,7 +62,8 @@ def traj(*states: dict[str, np.ndarray]) -> Trajectory:
         for n, v in s.items():
             sensor[k, :, LAYOUT.slices[n]] = v
     z = np.zeros((K, T, 1))
-    return Trajectory(qpos=z, qvel=z, ctrl=z, sensor=sensor, layout=LAYOUT, dt=0.01)
+    q = np.broadcast_to(np.asarray(HOME_Q), (K, T, len(HOME_Q)))  # clear of every limit
+    return Trajectory(qpos=q, qvel=z, ctrl=z, sensor=sensor, layout=LAYOUT, dt=0.01)
 
 
 def no_collision(action: str, **params: object) -> costs.CostFn:
@@ -147,6 +149,19 @@ def test_collision_cost_follows_the_moving_stick() -> None:
     # the stick reaches the ee at the second step (1 m at 50 m/s x 0.01 s per step)
     approach = (cost(t, coming) - base(t, EnvState()))[0]
     assert approach[0] < approach[1]
+
+
+def test_joint_limit_margin() -> None:
+    w = costs.CostWeights()
+    q = np.broadcast_to(np.asarray(HOME_Q), (3, 1, 7)).copy()
+    q[1, 0, 3] = JOINT_LIMITS[3][0] + 0.1  # elbow 0.1 rad from its limit
+    q[2, 0, 5] = JOINT_LIMITS[5][1]  # wrist on its limit
+    m = costs.joint_limit_margin(q, w)[:, 0]
+    assert m[0] == 0.0
+    assert m[1] == pytest.approx((w.limit_margin - 0.1) / w.limit_margin)
+    assert m[2] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="arm needs 7"):
+        costs.joint_limit_margin(np.zeros((1, 1, 3)), w)
 
 
 def test_table_term_grows_near_the_table() -> None:

@@ -30,7 +30,12 @@ reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
   d_stick the distance to the stick's axis segment minus its radius, the
   stick predicted at constant velocity from ``env.values["stick_pos"]`` /
   ``["stick_vel"]`` (skipped if absent), plus w_table exp(-h / table_scale)
-  with h the fingertips' height above the table top (clipped at 0).
+  with h the fingertips' height above the table top (clipped at 0), plus
+  (ours) a joint-limit margin w_limits sum_j relu(margin - distance of q_j
+  to its nearer limit) / margin over the seven arm joints (qpos[..., :7]).
+  The paper's costs leave the arm's null space free; the sampled joint
+  velocities then drift there until the elbow (joint 4) and wrist (joint 6)
+  rest on their limits, where carrying the cube to B stalls for seconds.
 
 Units: metres, radians; costs are unitless.
 """
@@ -45,6 +50,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..base import Array, CostFn, CostSpec, EnvState, Trajectory
+from .arm import JOINT_LIMITS
 from .geometry import (
     abs_cosine,
     point_segment_distance,
@@ -89,9 +95,9 @@ class CostWeights(BaseModel):
     preplace_ori: float = Field(default=15.0, ge=0)
     preplace_hold: float = Field(default=5.0, ge=0)
     preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
-    preplace_lift: float = Field(default=10.0, ge=0)
+    preplace_lift: float = Field(default=30.0, ge=0)
     preplace_hover: float = Field(
-        default=0.03, ge=0, description="extra height over the pre-place point while away, m"
+        default=0.05, ge=0, description="extra height over the pre-place point while away, m"
     )
     preplace_near: float = Field(
         default=0.03, gt=0, description="horizontal distance below which A may descend, m"
@@ -107,6 +113,9 @@ class CostWeights(BaseModel):
     table: float = Field(default=1.0, ge=0)
     table_scale: float = Field(default=0.01, gt=0)
     table_top: float = 1.0
+    limits: float = Field(default=2.0, ge=0, description="weight of the joint-limit margin")
+    limit_margin: float = Field(default=0.3, gt=0, description="rad")
+    joint_limits: tuple[tuple[float, float], ...] = JOINT_LIMITS
 
     @classmethod
     def for_scene(cls, scene: SceneConfig, **overrides: Any) -> CostWeights:
@@ -223,7 +232,20 @@ def collision_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     if w.table > 0:
         h = np.maximum(points[..., 1:, 2] - w.table_top, 0.0)
         cost += w.table * np.exp(-h / w.table_scale).sum(axis=-1)
+    if w.limits > 0:
+        cost += w.limits * joint_limit_margin(traj.qpos, w)
     return cost
+
+
+def joint_limit_margin(qpos: Array, w: CostWeights) -> Array:
+    """sum_j relu(margin - min(q_j - lo_j, hi_j - q_j)) / margin over the arm joints,
+    (K, T) from qpos (K, T, nq) whose first len(joint_limits) entries are the arm's."""
+    lim = np.asarray(w.joint_limits, float)
+    if qpos.shape[-1] < len(lim):
+        raise ValueError(f"qpos has {qpos.shape[-1]} entries, the arm needs {len(lim)}")
+    q = qpos[..., : len(lim)]
+    room = np.minimum(q - lim[:, 0], lim[:, 1] - q)
+    return np.asarray(np.maximum(w.limit_margin - room, 0.0).sum(axis=-1) / w.limit_margin)
 
 
 _Term = Callable[[Trajectory, EnvState], Array]
