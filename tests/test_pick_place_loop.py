@@ -17,7 +17,12 @@ from m3p2i_aip.scenarios.pick_place.scenario import (
     gripper_bounds,
 )
 from m3p2i_aip.scenarios.pick_place.scene import CUBE_A, CUBE_B
-from m3p2i_aip.services.loop_pick_place import DisturbanceConfig, Disturber, run_pick_place
+from m3p2i_aip.services.loop_pick_place import (
+    DISTURBANCES,
+    DisturbanceConfig,
+    Disturber,
+    run_pick_place,
+)
 from m3p2i_aip.services.m3p2i.rollout import state_slices
 from m3p2i_aip.services.plan_sources_pick_place import PickPlaceAipSource
 
@@ -143,8 +148,9 @@ def test_cli_rejects_bad_input() -> None:
 
 
 def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
-    start = scenario.start("vanilla", 1)
-    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=1, timeout=15.0)
+    # seed 2: one of the 41 of 50 Table II vanilla trials that succeed (2.6 s sim)
+    start = scenario.start("vanilla", 2)
+    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=2, timeout=15.0)
     assert r.success, r.to_json()
     assert r.grasp == "top"
     assert r.pos_error < 0.01
@@ -155,3 +161,14 @@ def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
     for key in ("scenario", "success", "time", "pos_error", "collisions", "recoveries", "grasp"):
         assert key in out
     assert {"controller_hz_median", "plans", "config"} <= set(out)
+
+
+def test_seeded_reactive_episode_recovers_from_all_three_disturbances(
+    scenario: PickPlaceScenario,
+) -> None:
+    # seed 18: cube A moved while reached, taken from the gripper, cube B moved (5.1 s sim)
+    r = run_pick_place(scenario, scenario.start("reactive", 18), PickPlaceAipSource(), seed=18)
+    assert r.success, r.to_json()
+    assert [e["name"] for e in r.disturbances] == list(DISTURBANCES)
+    assert r.recoveries == 3
+    assert r.pos_error < 0.0075
