@@ -129,3 +129,35 @@ def test_fidelity_of_the_rollout_model_in_the_open_and_pushing():
     by = {r.state: r for r in rows}
     assert by["free"].box_error_mean < 0.01 and by["free"].cost_rank_corr > 0.95
     assert by["push"].cost_rank_corr > 0.8 and by["push"].box_error_mean < 0.6
+
+
+def test_obstacle_driving_into_a_wedged_box_turns_back_instead_of_flinging_it():
+    # the kinematic obstacle drives into the corner where the robot holds the box
+    # against the walls (corner-corner seed 0): it used to squeeze the box out at 7 m/s
+    w = PushPullWorld(
+        ArenaConfig(),
+        Start(robot=(3.74, 3.66), box=(3.73, 3.27), box_yaw=-1.6, dyn_pos=(3.33, 3.65),
+              dyn_heading=-0.65, dyn_speed=0.2),
+    )  # fmt: skip
+    v0 = w.dyn_vel.copy()
+    top_speed, last = 0.0, w.box_pos()
+    for _ in range(75):
+        w.step(np.array([0.5, 0.5, 1.0]), 0.04)
+        p = w.box_pos()
+        top_speed = max(top_speed, float(np.linalg.norm(p[:2] - last[:2])) / 0.04)
+        last = p
+        assert p[2] < 0.06  # stays flat on the floor
+    assert top_speed < 1.0
+    assert float(w.dyn_vel @ v0) < 0  # it turned back
+    assert abs(float(np.linalg.norm(w.dyn_vel)) - 0.2) < 1e-9  # at its own speed
+
+
+def test_obstacle_still_pushes_a_free_box():
+    w = PushPullWorld(
+        ArenaConfig(),
+        Start(robot=(-3.0, -3.0), box=(0.5, 0.0), dyn_pos=(0.0, 0.0), dyn_heading=0.0,
+              dyn_speed=0.2),
+    )  # fmt: skip
+    w.step(np.zeros(3), 2.0)
+    assert w.dyn_vel[0] > 0  # kept going
+    assert w.box_pos()[0] > 0.55  # and pushed the box along

@@ -39,6 +39,9 @@ class ArenaConfig(BaseModel):
     fixed_obstacle_size: tuple[float, float, float] = (0.3, 0.4, 0.5)
     dyn_obstacle_size: tuple[float, float, float] = (0.4, 0.4, 0.1)
     dyn_obstacle_speed: float = Field(default=0.2, ge=0)
+    dyn_obstacle_max_force: float = Field(
+        default=200.0, gt=0, description="contact normal force (N) at which the obstacle turns back"
+    )
     goal_size: float = Field(default=0.45, gt=0)
     world_timestep: float = Field(default=0.005, gt=0)
     rollout_timestep: float = Field(default=0.05, gt=0)

@@ -3,6 +3,14 @@
 It owns the dynamic obstacle (a mocap box moving at constant velocity,
 bouncing back and forth between the walls), counts contacts between the
 robot and the obstacle, and maps its state to the rollout model's state.
+
+The obstacle is kinematic: nothing can stop it, so driving into a box that
+the robot holds wedged in a corner it squeezed the box out at 7 to 8 m/s
+(corner-corner seed 0). Like a person who bumps into something that does
+not give way, it turns back when the normal force of any contact it makes
+exceeds ``ArenaConfig.dyn_obstacle_max_force`` (the velocity component along
+that contact's normal is reversed, as at a wall). A box that can move is
+pushed as before.
 """
 
 from __future__ import annotations
@@ -130,6 +138,28 @@ class PushPullWorld:
                 p[axis] = np.sign(p[axis]) * lim
                 self.dyn_vel[axis] = -self.dyn_vel[axis]
 
+    def _yield_to_blocking_contacts(self) -> None:
+        """Reverse the obstacle's velocity along any contact pushing harder than the limit."""
+        d, m = self.data, self.model
+        force = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if self._dyn_geom not in (int(c.geom1), int(c.geom2)):
+                continue
+            mujoco.mj_contactForce(m, d, i, force)
+            if force[0] <= self.cfg.dyn_obstacle_max_force:
+                continue
+            normal = np.array(c.frame[:2])  # from geom1 to geom2
+            if int(c.geom2) == self._dyn_geom:
+                normal = -normal  # now from the obstacle towards the other geom
+            n = float(np.linalg.norm(normal))
+            if n < 1e-9:
+                continue
+            normal /= n
+            into = float(self.dyn_vel @ normal)
+            if into > 0:
+                self.dyn_vel -= 2 * into * normal
+
     def _count_contacts(self) -> None:
         d = self.data
         hit = False
@@ -152,6 +182,7 @@ class PushPullWorld:
             self._move_obstacle(self.model.opt.timestep)
             mujoco.mj_step(self.model, self.data)
             self._count_contacts()
+            self._yield_to_blocking_contacts()
 
     def env(self) -> EnvState:
         """Goal and dynamic obstacle for the costs."""
