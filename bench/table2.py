@@ -9,7 +9,6 @@ paper's figures.
 from __future__ import annotations
 
 import json
-import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -20,8 +19,6 @@ from ..scenarios.pick_place.scenario import CASES, PickPlaceScenario
 from ..services.loop_pick_place import PickPlaceResult, run_pick_place
 from ..services.m3p2i.rollout import RolloutBackend
 from ..services.plan_sources_pick_place import PickPlaceAipSource
-
-log = logging.getLogger("m3p2i.bench.table2")
 
 DEFAULT_CASES: tuple[str, ...] = ("vanilla", "reactive")
 PAPER: dict[str, dict[str, str]] = {
@@ -114,17 +111,12 @@ def run_table2(
                 )
                 results.append(r)
                 trials_log.append({"task": case, "seed": i, **r.to_json()})
-                log.info(
-                    "%s trial %d: %s t=%.2f s pos=%.4f grasp=%s rec=%d hz=%.0f wall=%.1f s",
-                    case,
-                    i,
-                    "ok" if r.success else "FAIL",
-                    r.time,
-                    r.pos_error,
-                    r.grasp,
-                    r.recoveries,
-                    r.controller_hz_median,
-                    time.perf_counter() - t0,
+                print(
+                    f"{case:8s} trial {i:2d}: {'ok ' if r.success else 'FAIL'} t={r.time:5.2f}s "
+                    f"pos={r.pos_error:.4f} grasp={r.grasp} recovered={r.recoveries}/"
+                    f"{len(r.disturbances)} coll={r.collisions} hz={r.controller_hz_median:.0f} "
+                    f"wall={time.perf_counter() - t0:.1f}s",
+                    flush=True,
                 )
             rows.append(summarize(case, results))
             (out / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
