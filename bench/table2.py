@@ -64,10 +64,13 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
         "Ours: MuJoCo, in-process, mean (std) over the trials; position error (m) of cube A",
         "against the on-top-of-B position after release; time (sim s) over the successes.",
         "Paper: IsaacGym, 50 trials per cell (ours = M3P2I + AIP, RL = IsaacGym cube stacking).",
+        "The stick sweeps the table (--stick)."
+        if any(r.get("stick_moving") for r in rows)
+        else "The stick stays parked (--stick sweeps it).",
         "",
         "| task | trials | success | pos error | time s | recoveries / disturbances "
-        "| grasp top / side | Hz | paper ours | paper RL |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| grasp top / side | stick hits | Hz | paper ours | paper RL |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = PAPER.get(r["task"], {"ours": "", "rl": ""})
@@ -76,7 +79,7 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
             f"| {_fmt(r['pos_error_mean'], r['pos_error_std'])} "
             f"| {_fmt(r['time_mean'], r['time_std'])} "
             f"| {r['recoveries']} / {r['disturbances']} | {r['grasp_top']} / {r['grasp_side']} "
-            f"| {r['controller_hz_median']:.1f} | {p['ours']} | {p['rl']} |"
+            f"| {r['collisions']} | {r['controller_hz_median']:.1f} | {p['ours']} | {p['rl']} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -88,6 +91,7 @@ def run_table2(
     *,
     timeout: float = 20.0,
     nthread: int | None = None,
+    stick: bool = False,
 ) -> list[dict[str, Any]]:
     """Run the table and write ``out/results.json``, ``out/trials.json``, ``out/results.md``."""
     for c in cases:
@@ -104,7 +108,7 @@ def run_table2(
         for case in cases:
             results: list[PickPlaceResult] = []
             for i in range(trials):
-                start = scenario.start(case, i)
+                start = scenario.start(case, i, stick_moving=stick)
                 t0 = time.perf_counter()
                 r = run_pick_place(
                     scenario, start, PickPlaceAipSource(), seed=i, timeout=timeout, backend=backend
@@ -118,7 +122,7 @@ def run_table2(
                     f"wall={time.perf_counter() - t0:.1f}s",
                     flush=True,
                 )
-            rows.append(summarize(case, results))
+            rows.append({**summarize(case, results), "stick_moving": stick})
             (out / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
     (out / "results.json").write_text(
         json.dumps({"rows": rows, "transport": "inprocess"}, indent=2)

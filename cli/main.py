@@ -48,6 +48,7 @@ def _parser() -> argparse.ArgumentParser:
     t2.add_argument("--cases", default="vanilla,reactive")
     t2.add_argument("--timeout", type=float, default=20.0)
     t2.add_argument("--threads", type=int, default=None)
+    t2.add_argument("--stick", action="store_true", help="sweep the stick across the table")
     sp = bsub.add_parser("speed", help="controller rate against the physical limit")
     sp.add_argument("--scenario", default="push-pull", help="push-pull|pick-place")
     sp.add_argument("--json", type=Path)
@@ -132,7 +133,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         for c in cases2:
             if c not in PP_CASES:
                 raise UsageError("cases", f"unknown case {c!r}; known: {', '.join(PP_CASES)}")
-        run_table2(args.trials, args.out, cases2, timeout=args.timeout, nthread=args.threads)
+        run_table2(
+            args.trials,
+            args.out,
+            cases2,
+            timeout=args.timeout,
+            nthread=args.threads,
+            stick=args.stick,
+        )
         print((args.out / "results.md").read_text())
         return 0
     if args.bench == "pool":

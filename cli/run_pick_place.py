@@ -49,16 +49,7 @@ def episode(args: argparse.Namespace, progress: bool) -> PickPlaceResult:
     """Run the episode the arguments describe."""
     check_args(args)
     scenario = PickPlaceScenario()
-    start = scenario.start(args.case, args.seed)
-    if getattr(args, "stick", False):
-        start = type(start)(
-            case=start.case,
-            arm_q=start.arm_q,
-            fingers=start.fingers,
-            cube_a=start.cube_a,
-            cube_b=start.cube_b,
-            stick_moving=True,
-        )
+    start = scenario.start(args.case, args.seed, stick_moving=bool(getattr(args, "stick", False)))
     next_print = [0.0]
 
     def show(

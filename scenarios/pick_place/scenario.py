@@ -289,8 +289,9 @@ class PickPlaceScenario:
         self.layout = sensor_layout(self.rollout_model)
         self.weights = self.cfg.weights
 
-    def start(self, case: str, seed: int | None) -> StartConfig:
-        """The start configuration of ``case`` (``reactive`` starts as ``vanilla``)."""
+    def start(self, case: str, seed: int | None, stick_moving: bool = False) -> StartConfig:
+        """The start configuration of ``case`` (``reactive`` starts as ``vanilla``);
+        ``stick_moving`` sweeps the stick across the table (``stick_state``)."""
         if case not in CASES:
             raise ValueError(f"unknown pick-place case {case!r}; known: {', '.join(CASES)}")
         base = "vanilla" if case == "reactive" else case
@@ -301,7 +302,7 @@ class PickPlaceScenario:
             fingers=st.fingers,
             cube_a=st.cube_a,
             cube_b=st.cube_b,
-            stick_moving=st.stick_moving,
+            stick_moving=stick_moving,
         )
 
     def world(self, start: StartConfig) -> PickPlaceWorld:
