@@ -9,12 +9,20 @@ from collections.abc import Callable, Iterator
 import pytest
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    """Dump every thread's stack and exit if a test hangs for 30 s."""
-    faulthandler.dump_traceback_later(30.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
+def watchdog(seconds: float) -> Callable[[], Iterator[None]]:
+    """An autouse fixture that dumps every thread's stack and exits if a test hangs
+    for ``seconds``; bind it to a module-level name (``_watchdog = watchdog(20.0)``)."""
+
+    @pytest.fixture(autouse=True)
+    def _watchdog() -> Iterator[None]:
+        faulthandler.dump_traceback_later(seconds, exit=True)
+        yield
+        faulthandler.cancel_dump_traceback_later()
+
+    return _watchdog
+
+
+_watchdog = watchdog(30.0)
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 10.0) -> bool:

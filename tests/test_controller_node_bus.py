@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import faulthandler
-import socket
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from m3p2i_aip.bench.netutil import free_loopback_endpoint
 from m3p2i_aip.schemas import (
     Command,
     ControllerState,
@@ -32,21 +30,13 @@ from m3p2i_aip.services.runtime import (
 )
 from m3p2i_aip.services.worker.node import WorkerNode
 
+from tests.support import watchdog
+
 KEYS = RobotKeys("r1")
 QPOS = np.array([-0.5, 0.0, 0.3, 0.1, 0.2, 1.0, 0.0, 0.0, 0.0])
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(25.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+_watchdog = watchdog(25.0)
 
 
 def state(sim_time: float, episode: int = 0) -> State:
@@ -176,7 +166,7 @@ def test_factories_and_bad_options() -> None:
 
 
 def test_controller_with_remote_worker_over_zenoh_router() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = free_loopback_endpoint()
 
     def client(sid: str) -> Bus:
         return open_bus(

@@ -4,13 +4,12 @@ node factories' option checks."""
 from __future__ import annotations
 
 import argparse
-import faulthandler
-import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from m3p2i_aip.bench.netutil import free_loopback_endpoint
 from m3p2i_aip.schemas import Plan, ResetReply, ResetRequest, RobotKeys
 from m3p2i_aip.services.nodes import (
     NODE_ARGUMENTS,
@@ -28,20 +27,12 @@ from m3p2i_aip.services.runtime import (
     settings_from_args,
 )
 
+from tests.support import watchdog
+
 KEYS = RobotKeys("r1")
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(40.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+_watchdog = watchdog(40.0)
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
@@ -60,7 +51,7 @@ def parse(name: str, argv: list[str]) -> argparse.Namespace:
 
 
 def test_bridge_observer_aip_over_a_zenoh_router() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = free_loopback_endpoint()
     bus_argv = ["--mode", "client", "--connect", endpoint, "--robot", "r1"]
     argv = {
         "bridge": ["--clock", "lockstep", "--lockstep-wait", "0.3"],

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import faulthandler
 import threading
 import time
-from collections.abc import Iterator
 
 import msgpack
 import numpy as np
@@ -29,14 +27,12 @@ from m3p2i_aip.services.runtime import MemoryNetwork
 from m3p2i_aip.services.runtime.bus import RawQuery, RawReply
 from m3p2i_aip.services.worker.node import WorkerNode
 
+from tests.support import watchdog
+
 POOL = "tp"
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(25.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
+_watchdog = watchdog(25.0)
 
 
 @pytest.fixture(scope="module")

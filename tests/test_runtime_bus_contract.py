@@ -6,8 +6,6 @@ scouting off. Every wait is bounded; a watchdog aborts a hung test.
 
 from __future__ import annotations
 
-import faulthandler
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -15,6 +13,7 @@ from collections.abc import Callable, Iterator
 import msgpack
 import numpy as np
 import pytest
+from m3p2i_aip.bench.netutil import free_loopback_endpoint
 from m3p2i_aip.schemas import (
     SCHEMA_VERSION,
     Ack,
@@ -39,21 +38,13 @@ from m3p2i_aip.services.runtime import (
     open_bus,
 )
 
+from tests.support import watchdog
+
 TEST_TIMEOUT_S = 20.0
 KEYS = RobotKeys("r1")
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(TEST_TIMEOUT_S, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+_watchdog = watchdog(TEST_TIMEOUT_S)
 
 
 def wait_for(
@@ -97,7 +88,7 @@ def pair(request: pytest.FixtureRequest) -> Iterator[tuple[Bus, Bus]]:
             load_settings(overrides={"transport": "memory", "service_id": "b"}), network=network
         )
     else:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        endpoint = free_loopback_endpoint()
         a = open_bus(load_settings(overrides={"listen": [endpoint], "service_id": "a"}))
         b = open_bus(load_settings(overrides={"connect": [endpoint], "service_id": "b"}))
     assert a.transport == b.transport == request.param

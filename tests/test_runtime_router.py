@@ -2,31 +2,22 @@
 
 from __future__ import annotations
 
-import faulthandler
-import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 import pytest
+from m3p2i_aip.bench.netutil import free_loopback_endpoint
 from m3p2i_aip.schemas import Command, InfoRequest, RobotKeys, RolloutResult, worker_key
 from m3p2i_aip.schemas.keys import pool_workers
 from m3p2i_aip.services.runtime import Bus, Router, load_settings, open_bus
 
+from tests.support import watchdog
+
 KEYS = RobotKeys("r1")
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(20.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+_watchdog = watchdog(20.0)
 
 
 def wait_for(
@@ -49,7 +40,7 @@ def client(endpoint: str, sid: str) -> Bus:
 
 
 def test_router_routes_between_two_clients() -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = free_loopback_endpoint()
     with Router.on(endpoint) as router:
         assert router.session is not None
         assert router.listen == [endpoint]

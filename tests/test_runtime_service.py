@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import faulthandler
 import os
 import signal
 import subprocess
@@ -10,18 +9,14 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
-import pytest
 from m3p2i_aip.schemas import Command, Health
 from m3p2i_aip.services.runtime import Bus, MemoryNetwork, Service
 
+from tests.support import watchdog
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(20.0, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
+_watchdog = watchdog(20.0)
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 3.0) -> bool:
