@@ -138,19 +138,24 @@ class PushPullWorld:
                 p[axis] = np.sign(p[axis]) * lim
                 self.dyn_vel[axis] = -self.dyn_vel[axis]
 
-    def _yield_to_blocking_contacts(self) -> None:
-        """Reverse the obstacle's velocity along any contact pushing harder than the limit."""
+    def _scan_obstacle_contacts(self) -> None:
+        """One pass over the contacts after a step: count robot-obstacle contacts, and
+        reverse the obstacle's velocity along any contact pushing harder than the limit."""
         d, m = self.data, self.model
         force = np.zeros(6)
+        hit = False
         for i in range(d.ncon):
             c = d.contact[i]
-            if self._dyn_geom not in (int(c.geom1), int(c.geom2)):
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._dyn_geom not in (g1, g2):
                 continue
+            if c.dist <= 0 and self._robot_geom in (g1, g2):
+                hit = True
             mujoco.mj_contactForce(m, d, i, force)
             if force[0] <= self.cfg.dyn_obstacle_max_force:
                 continue
             normal = np.array(c.frame[:2])  # from geom1 to geom2
-            if int(c.geom2) == self._dyn_geom:
+            if g2 == self._dyn_geom:
                 normal = -normal  # now from the obstacle towards the other geom
             n = float(np.linalg.norm(normal))
             if n < 1e-9:
@@ -159,17 +164,6 @@ class PushPullWorld:
             into = float(self.dyn_vel @ normal)
             if into > 0:
                 self.dyn_vel -= 2 * into * normal
-
-    def _count_contacts(self) -> None:
-        d = self.data
-        hit = False
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.dist > 0:
-                continue
-            pair = {int(c.geom1), int(c.geom2)}
-            if self._dyn_geom in pair and self._robot_geom in pair:
-                hit = True
         if hit:
             self.obstacle_contacts.steps += 1
             self.obstacle_contacts.touched = True
@@ -181,8 +175,7 @@ class PushPullWorld:
         for _ in range(n):
             self._move_obstacle(self.model.opt.timestep)
             mujoco.mj_step(self.model, self.data)
-            self._count_contacts()
-            self._yield_to_blocking_contacts()
+            self._scan_obstacle_contacts()
 
     def env(self) -> EnvState:
         """Goal and dynamic obstacle for the costs."""
