@@ -215,9 +215,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
-    from ..services.m3p2i.mjlog import route_mujoco_warnings
-
-    route_mujoco_warnings()
     try:
         if args.command == "run":
             from .run import cmd_run

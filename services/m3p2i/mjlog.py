@@ -6,6 +6,8 @@ samples are expected: the backend marks them diverged and they get infinite
 cost. Printed from every rollout thread, they flood the terminal; routed here
 they go to the ``m3p2i.mujoco`` logger, at most one line per kind of warning
 per ``interval`` seconds, with the number of occurrences since the last line.
+Every :class:`~.rollout.RolloutBackend` installs it (once per process), so
+commands that never roll out do not import MuJoCo for it.
 """
 
 from __future__ import annotations

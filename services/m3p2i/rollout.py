@@ -27,6 +27,8 @@ import numpy as np
 import numpy.typing as npt
 from mujoco import rollout as mj_rollout
 
+from .mjlog import route_mujoco_warnings
+
 Array = npt.NDArray[np.float64]
 
 _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -93,6 +95,7 @@ class RolloutBackend:
     ) -> None:
         if chunks_per_thread < 1:
             raise ValueError("chunks_per_thread must be >= 1")
+        route_mujoco_warnings()  # diverged samples warn from every thread; see mjlog
         if nthread is None:
             nthread = os.cpu_count() or 1
         if nthread < 1:
