@@ -16,6 +16,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from .errors import UsageError
+from .output import write_json
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -174,11 +175,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _emit(doc: dict[str, object], path: Path | None) -> int:
     """Print a benchmark's JSON document and write it to ``path`` if given."""
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+    print(write_json(path, doc))
     return 0
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 from dataclasses import replace
 from pathlib import Path
@@ -18,6 +17,7 @@ from ..scenarios.push_pull.world import PushPullWorld, Start
 from ..services.loop import EpisodeResult, run_push_pull
 from ..services.plan_sources import SKILLS, AipSource, FixedSkills
 from .errors import UsageError
+from .output import write_json
 
 log = logging.getLogger("m3p2i.run")
 
@@ -181,7 +181,5 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"collisions={result.collisions} controller_hz_median={result.controller_hz_median:.1f}",
         flush=True,
     )
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result.to_json(), indent=2))
+    write_json(args.json, result.to_json())
     return 0 if result.success else 1

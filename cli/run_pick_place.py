@@ -7,7 +7,6 @@ Wire it into ``cli.main`` with ``add_args(parser)`` on the parser of the
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from ..scenarios.pick_place.scenario import CASES, PickPlaceScenario, PickPlaceW
 from ..services.loop_pick_place import PickPlaceResult, run_pick_place
 from ..services.plan_sources_pick_place import PickPlaceAipSource
 from .errors import UsageError
+from .output import write_json
 
 log = logging.getLogger("m3p2i.run.pick_place")
 
@@ -101,7 +101,5 @@ def cmd_run_pick_place(args: argparse.Namespace) -> int:
         f"controller_hz_median={result.controller_hz_median:.1f}",
         flush=True,
     )
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result.to_json(), indent=2))
+    write_json(args.json, result.to_json())
     return 0 if result.success else 1

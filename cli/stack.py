@@ -13,7 +13,6 @@ stopped on exit, Ctrl-C or SIGTERM.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import signal
@@ -43,6 +42,7 @@ from ..schemas.messages import (
 )
 from ..services.runtime import BusSettings, NoReplyError, Router, open_bus
 from .errors import UsageError
+from .output import write_json
 
 log = logging.getLogger("m3p2i.up")
 
@@ -469,9 +469,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                         f"controller_hz_median={result['controller_hz_median']:.1f}",
                         flush=True,
                     )
-                    if args.json is not None:
-                        args.json.parent.mkdir(parents=True, exist_ok=True)
-                        args.json.write_text(json.dumps(result, indent=2))
+                    write_json(args.json, result)
                     if args.until_done or (args.episodes and done >= args.episodes):
                         break
                     seed += 1
