@@ -9,17 +9,10 @@ observer's thresholds, gripper open) and ends there, or at the timeout.
 
 The ``reactive`` case adds three disturbances, their places drawn from the
 episode seed (a hand moving the cubes, applied between controller steps):
-
-1. ``move_a_reaching``: while the gripper reaches for cube A (closer than
-   ``DisturbanceConfig.reach_trigger`` m, not yet holding), cube A is put
-   at a random place on the table;
-2. ``steal_a``: once cube A has been carried ``lift_trigger`` m up, it is
-   taken out of the gripper and put at another random place;
-3. ``move_b_carrying``: after the re-grasp, once cube A is lifted again,
-   cube B is moved to a random place.
-
-A disturbance is *recovered* when the task gets back past the stage it
-undid: reach (1), hold (2), preplace or placed (3).
+``move_a_reaching``, ``steal_a`` and ``move_b_carrying``, decided by
+:class:`~m3p2i_aip.services.disturbance.cube_hand.CubeHand` (the same hand the
+disturbance node runs over the stack; its module says when each fires and
+when it counts as recovered).
 """
 
 from __future__ import annotations
@@ -31,42 +24,28 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from ..scenarios.base import CostSpec
 from ..scenarios.pick_place.cases import StartConfig
 from ..scenarios.pick_place.scenario import PickPlaceScenario, PickPlaceWorld
 from ..scenarios.pick_place.scene import CUBE_A, CUBE_B, SceneConfig
+from .disturbance.cube_hand import DISTURBANCES, CubeHand, DisturbanceConfig, is_recovered
 from .m3p2i.controller import M3P2I
 from .m3p2i.evaluate import LocalEvaluator
 from .m3p2i.rollout import RolloutBackend
 
+__all__ = [
+    "DISTURBANCES",
+    "DisturbanceConfig",
+    "Disturber",
+    "PickPlaceResult",
+    "grasp_from_shares",
+    "run_pick_place",
+]
+
 log = logging.getLogger("m3p2i.loop.pick_place")
 
 PlanSource = Callable[[float, dict[str, int]], Sequence[CostSpec]]
-DISTURBANCES: tuple[str, ...] = ("move_a_reaching", "steal_a", "move_b_carrying")
-
-
-class DisturbanceConfig(BaseModel):
-    """Where and when the reactive case moves the cubes (m, s).
-
-    Random places are drawn uniformly in the box ``x_range`` x ``y_range``
-    on the table, at least ``min_separation`` from the other cube, at least
-    ``min_move`` from where the moved cube was, and with the cube's centre at
-    least ``shelf_clearance`` outside the shelf stand's footprint (a cube
-    pressed against the stand leaves no room for a finger beside it).
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    reach_trigger: float = Field(default=0.08, gt=0)
-    lift_trigger: float = Field(default=0.04, gt=0)
-    x_range: tuple[float, float] = (-0.12, 0.06)
-    y_range: tuple[float, float] = (-0.2, 0.3)
-    min_separation: float = Field(default=0.12, gt=0)
-    min_move: float = Field(default=0.08, ge=0)
-    yaw_range: float = Field(default=0.3, ge=0)
-    shelf_clearance: float = Field(default=0.07, ge=0)
 
 
 @dataclass
@@ -112,91 +91,39 @@ class PickPlaceResult:
         }
 
 
-class Disturber:
-    """The reactive case's scripted hand: three cube moves, places drawn from ``seed``."""
+class Disturber(CubeHand):
+    """The reactive case's scripted hand (:class:`CubeHand`) applied to the world itself."""
 
     def __init__(self, cfg: DisturbanceConfig, seed: int, scene: SceneConfig) -> None:
-        self.cfg = cfg
-        self.rng = np.random.default_rng(10_000 + seed)
-        self.table_z = scene.table_cube_z
-        half = np.asarray(scene.shelf_size, float) / 2 + cfg.shelf_clearance
-        centre = np.asarray(scene.shelf_xy, float)
-        self._keep_out = (centre - half, centre + half)
-        self.stage = 0
+        super().__init__(cfg, seed, scene)
         self.events: list[dict[str, Any]] = []
-        self._a_rest_z: float | None = None
-
-    def _draw(self, avoid: np.ndarray, old: np.ndarray) -> tuple[float, float]:
-        c = self.cfg
-        for _ in range(200):
-            x = float(self.rng.uniform(*c.x_range))
-            y = float(self.rng.uniform(*c.y_range))
-            p = np.array([x, y])
-            lo, hi = self._keep_out
-            if np.all(p > lo) and np.all(p < hi):
-                continue
-            if (
-                np.linalg.norm(p - avoid[:2]) >= c.min_separation
-                and np.linalg.norm(p - old[:2]) >= c.min_move
-            ):
-                return x, y
-        raise RuntimeError("no free place on the table for a disturbance")
 
     def __call__(self, world: PickPlaceWorld, obs: dict[str, int]) -> str | None:
         """Apply the next disturbance if its trigger holds; return its name or None."""
-        a = world.cube_pose(CUBE_A)[:3]
-        b = world.cube_pose(CUBE_B)[:3]
-        if self._a_rest_z is None:
-            self._a_rest_z = float(a[2])
-        name: str | None = None
-        if self.stage == 0 and obs["hold"] == 1:
-            if float(np.linalg.norm(world.ee_pos() - a)) < self.cfg.reach_trigger:
-                xy = self._draw(b, a)
-                world.place_cube(CUBE_A, xy, self.table_z, self._yaw())
-                name = "move_a_reaching"
-        elif self.stage == 1 and obs["hold"] == 0:
-            if a[2] - self._a_rest_z > self.cfg.lift_trigger:
-                xy = self._draw(b, a)
-                world.place_cube(CUBE_A, xy, self.table_z, self._yaw())
-                name = "steal_a"
-        elif self.stage == 2 and obs["hold"] == 0:
-            if a[2] - self._a_rest_z > self.cfg.lift_trigger:
-                xy = self._draw(a, b)
-                world.place_cube(CUBE_B, xy, self.table_z, self._yaw())
-                name = "move_b_carrying"
-        if name is not None:
-            moved = CUBE_B if name == "move_b_carrying" else CUBE_A
-            self.events.append(
-                {
-                    "name": name,
-                    "time": round(world.time, 4),
-                    "cube": moved,
-                    "to": [round(float(v), 4) for v in world.cube_pose(moved)[:3]],
-                    "recovered": False,
-                }
-            )
-            self.stage += 1
-            log.info("disturbance %s at t=%.2f s", name, world.time)
-        return name
-
-    def _yaw(self) -> float:
-        r = self.cfg.yaw_range
-        return float(self.rng.uniform(-r, r)) if r > 0 else 0.0
+        move = self.decide(world.ee_pos(), world.cube_pose(CUBE_A), world.cube_pose(CUBE_B), obs)
+        if move is None:
+            return None
+        world.place_cube(move.cube, move.xy, move.z, move.yaw)
+        self.events.append(
+            {
+                "name": move.name,
+                "time": round(world.time, 4),
+                "cube": move.cube,
+                "to": [round(float(v), 4) for v in world.cube_pose(move.cube)[:3]],
+                "recovered": False,
+            }
+        )
+        log.info("disturbance %s at t=%.2f s", move.name, world.time)
+        return move.name
 
     def update_recovered(self, obs: dict[str, int]) -> None:
         """Mark the disturbances whose undone stage has been reached again."""
         for ev in self.events:
-            if ev["recovered"]:
-                continue
-            if ev["name"] == "move_a_reaching" and obs["reach"] == 0:
-                ev["recovered"] = True
-            elif ev["name"] == "steal_a" and obs["hold"] == 0 and obs["reach"] == 0:
-                ev["recovered"] = True
-            elif ev["name"] == "move_b_carrying" and (obs["preplace"] == 0 or obs["placed"] == 0):
+            if not ev["recovered"] and is_recovered(ev["name"], obs):
                 ev["recovered"] = True
 
 
-def _grasp_from_shares(history: list[dict[str, float]]) -> str | None:
+def grasp_from_shares(history: list[dict[str, float]]) -> str | None:
     """The reach alternative with the larger mean weight share in ``history``."""
     top = [h.get("reach(grasp=top)", 0.0) for h in history]
     side = [h.get("reach(grasp=side)", 0.0) for h in history]
@@ -262,7 +189,7 @@ def run_pick_place(
                     obs = scenario.observe(world)
                 disturber.update_recovered(obs)
             if obs["hold"] == 0 and prev_hold == 1:
-                grasp = _grasp_from_shares(reach_window)
+                grasp = grasp_from_shares(reach_window)
                 z = world.ee_zaxis()
                 grasp_tilt = round(float(abs(z[2]) / max(np.linalg.norm(z), 1e-9)), 4)
             prev_hold = obs["hold"]
