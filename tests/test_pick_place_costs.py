@@ -39,11 +39,12 @@ def state(
     a_quat: tuple[float, ...] = IDENT,
     b: tuple[float, float, float] = (0.0, 0.2, 1.025),
     b_quat: tuple[float, ...] = IDENT,
+    ee_quat: tuple[float, ...] = DOWN,
 ) -> dict[str, np.ndarray]:
     e = np.asarray(ee, float)
     return {
         "ee_pos": e,
-        "ee_quat": np.asarray(DOWN),
+        "ee_quat": np.asarray(ee_quat, float),
         "ee_zaxis": np.asarray(ee_z, float),
         "fingertip_left_pos": e + [0, gap / 2, 0],
         "fingertip_right_pos": e - [0, gap / 2, 0],
@@ -72,6 +73,25 @@ def no_collision(action: str, **params: object) -> costs.CostFn:
 
 def yaw(a: float) -> tuple[float, ...]:
     return (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
+
+
+def test_reach_aligns_the_fingers_with_a_cube_face() -> None:
+    w = costs.CostWeights()
+    at = (0.0, 0.0, 1.025 + w.reach_offset)
+    # DOWN turned about the world z: the fingers' closing axis (hand y) turns with it
+    c, s_ = math.cos(math.pi / 8), math.sin(math.pi / 8)  # 45 degrees
+    turned = (0.0, c, s_, 0.0)
+    square = state(ee=at)
+    skew = state(ee=at, ee_quat=turned)
+    skew_cube = state(ee=at, ee_quat=turned, a_quat=yaw(math.pi / 4))  # the cube turned alike
+    out = no_collision("reach", grasp="top")(traj(square, skew, skew_cube), EnvState())
+    assert out[0, 0] == pytest.approx(0.0, abs=1e-9)
+    assert out[1, 0] == pytest.approx(w.face * (1 - math.cos(math.pi / 4)))
+    assert out[2, 0] == pytest.approx(0.0, abs=1e-9)
+    off = costs.build_cost(
+        CostSpec("reach", {"grasp": "top", "collision": False}), costs.CostWeights(face=0.0)
+    )
+    assert off(traj(skew), EnvState())[0, 0] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_orientation_metric() -> None:
@@ -211,6 +231,16 @@ def test_observers() -> None:
     loose = observer.ObserverConfig(placed_requires_release=False)
     assert observer.observe(state(a=on_b, gap=0.049), loose)["placed"] == 0
     assert observer.observe(state(a=(0.0, 0.2, 1.14), gap=0.08))["placed"] == 1
+    # resting on B: "preplace" only on the place itself, not 12 mm off it
+    assert observer.observe(state(a=on_b, gap=0.08))["preplace"] == 0
+    off = (0.012, 0.2, 1.025 + 0.05)
+    assert observer.observe(state(a=off, gap=0.08)) == {
+        "reach": 1, "hold": 1, "preplace": 1, "placed": 1
+    }  # fmt: skip
+    lifted = (0.012, 0.2, 1.025 + 0.053)  # the same offset, carried 3 mm above B
+    assert observer.observe(state(a=lifted, gap=0.049))["preplace"] == 0
+    no_rest = observer.ObserverConfig(rest_margin=0.0)
+    assert observer.observe(state(a=off, gap=0.08), no_rest)["preplace"] == 0
     row = np.zeros(_adr)
     for n, v in grasped.items():
         row[LAYOUT.slices[n]] = v

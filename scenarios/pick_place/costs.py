@@ -4,7 +4,12 @@ Every cost implements ``CostFn``: ``(Trajectory, EnvState) -> (K, T)`` and
 reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
 
 - reach(psi) = w_reach |p_ee - (p_A + reach_offset z)|
-  + w_tilt | |z_ee . z_A| / (|z_ee| |z_A|) - psi |.
+  + w_tilt | |z_ee . z_A| / (|z_ee| |z_A|) - psi |
+  + (ours) w_face min_j (1 - |y_ee . a_j|): the fingers' closing axis y_ee
+  along a face normal a_j of cube A (after the reference, whose tilt cost
+  also aligns the hand's y axis with a cube axis). Without it the fingers
+  close on the cube at any yaw and turn it in the hand; the carry then has to
+  undo up to 45 degrees of wrist rotation, which runs joint 7 onto its limit.
   The paper writes the tilt term without the outer absolute value; that form
   is linear in the cosine and so always minimal at cosine 0 (a side grasp)
   whatever psi is. The absolute difference is minimal at the desired tilt:
@@ -54,6 +59,7 @@ from .arm import JOINT_LIMITS
 from .geometry import (
     abs_cosine,
     point_segment_distance,
+    quat_to_mat,
     quat_z_axis,
     symmetric_orientation_error,
 )
@@ -63,6 +69,7 @@ from .scene import (
     SENSOR_CUBE_B_POS,
     SENSOR_CUBE_B_QUAT,
     SENSOR_EE_POS,
+    SENSOR_EE_QUAT,
     SENSOR_EE_ZAXIS,
     SENSOR_FINGER_LEFT_POS,
     SENSOR_FINGER_RIGHT_POS,
@@ -82,6 +89,7 @@ class CostWeights(BaseModel):
 
     reach: float = Field(default=10.0, ge=0)
     tilt: float = Field(default=3.0, ge=0)
+    face: float = Field(default=3.0, ge=0, description="weight of the finger-face alignment")
     reach_offset: float = Field(default=-0.005, description="reach target above cube A, m")
     reach_slow: float = Field(default=1.0, ge=0, description="weight of ee speed near the cube")
     reach_hover: float = Field(default=5.0, ge=0, description="weight of the top approach")
@@ -140,6 +148,15 @@ def _reach_target(traj: Trajectory, w: CostWeights) -> Array:
     return traj.s(SENSOR_CUBE_A_POS) + np.array([0.0, 0.0, w.reach_offset])
 
 
+def finger_face_misalignment(traj: Trajectory) -> Array:
+    """min_j (1 - |y_ee . a_j|) over cube A's axes a_j, (K, T) in [0, 1 - 1/sqrt 3]:
+    0 when the fingers close along a face normal of cube A."""
+    y_ee = quat_to_mat(traj.s(SENSOR_EE_QUAT))[..., :, 1]
+    axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT))
+    dots = np.abs(np.einsum("...a,...aj->...j", y_ee, axes))
+    return np.asarray(1.0 - dots.max(axis=-1))
+
+
 def ee_speed(traj: Trajectory) -> Array:
     """Grasp-point speed (K, T) in m/s by finite differences over the horizon
     (step 0 repeats the speed of step 1)."""
@@ -162,9 +179,11 @@ def reach_cost(traj: Trajectory, env: EnvState, psi: float, w: CostWeights) -> A
     target = _reach_target(traj, w)
     away = np.clip(np.linalg.norm(ee[..., :2] - target[..., :2], axis=-1) / w.reach_near, 0, 1)
     low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
+    face = w.face * finger_face_misalignment(traj) if w.face > 0 else 0.0
     return np.asarray(
         w.reach * dist
         + w.tilt * np.abs(cos - psi)
+        + face
         + w.reach_slow * slow
         + psi * w.reach_hover * away * low
     )

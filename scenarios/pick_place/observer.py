@@ -12,7 +12,12 @@ convention):
   planner flips between reach and prePlace;
 - ``preplace``: cube A within ``preplace_dist_threshold`` of the pre-place
   point ``p_B + preplace_height z`` and the symmetric orientation error
-  ``phi(A, B)`` below ``ori_threshold``;
+  ``phi(A, B)`` below ``ori_threshold``, and (ours) not resting on B off
+  its place: a cube less than ``rest_margin`` above B's top counts only
+  within ``placed_dist_threshold`` of the place point. The pre-place band
+  (15 mm) reaches down to B's top, so a cube let go 10 to 15 mm off-centre
+  read "preplace" but not "placed", and the planner kept proposing place,
+  which cannot move a released cube;
 - ``placed``: cube A within ``placed_dist_threshold`` of the place point
   ``p_B + cube_edge z`` (resting on B's top), ``phi(A, B)`` below
   ``ori_threshold`` and, by default, the gripper released (gap above the hold
@@ -66,6 +71,11 @@ class ObserverConfig(BaseModel):
     placed_dist_threshold: float = Field(default=0.01, gt=0)
     ori_threshold: float = Field(default=0.03, gt=0)
     placed_requires_release: bool = True
+    rest_margin: float = Field(
+        default=0.002,
+        ge=0,
+        description="cube A less than this above cube B's top rests on B, m (preplace)",
+    )
     hold_cube_distance: float | None = Field(
         default=0.03,
         gt=0,
@@ -130,7 +140,8 @@ def observe_preplace(
     cube_b_quat: Array,
     cfg: ObserverConfig | None = None,
 ) -> int:
-    """0 if cube A is at the pre-place point above cube B (distance and phi), else 1."""
+    """0 if cube A is at the pre-place point above cube B (distance and phi) and not
+    resting on B off its place (module docstring), else 1."""
     cfg = cfg or ObserverConfig()
     ok = _at(
         cube_a_pos,
@@ -141,6 +152,11 @@ def observe_preplace(
         cfg.preplace_dist_threshold,
         cfg.ori_threshold,
     )
+    a = np.asarray(cube_a_pos, float)
+    b = np.asarray(cube_b_pos, float)
+    if ok and a[2] - b[2] < cfg.cube_edge + cfg.rest_margin:
+        place = b + np.array([0.0, 0.0, cfg.cube_edge])
+        ok = float(np.linalg.norm(a - place)) < cfg.placed_dist_threshold
     return 0 if ok else 1
 
 
