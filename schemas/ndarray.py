@@ -20,7 +20,7 @@ elements are rejected before any buffer is allocated.
 from __future__ import annotations
 
 import base64
-import math
+import sys
 from collections.abc import Sequence
 from typing import Annotated, Any, Final
 
@@ -61,6 +61,13 @@ DEFAULT_MAX_SIZE: Final[int] = 1 << 20
 
 _MAX_NDIM: Final[int] = 8
 _WIRE_KEYS: Final[frozenset[str]] = frozenset({"dtype", "shape", "data"})
+_NATIVE_IS_LITTLE: Final[bool] = sys.byteorder == "little"
+#: Wire dtype name -> little-endian dtype.
+_WIRE_DTYPE: Final[dict[str, np.dtype[Any]]] = {
+    n: np.dtype(n).newbyteorder("<") for n in WIRE_DTYPES
+}
+#: Native-order dtype -> its wire name (``dtype.name`` is a slow Python property).
+_NAME_OF: Final[dict[np.dtype[Any], str]] = {np.dtype(n): n for n in WIRE_DTYPES}
 
 
 def array_to_wire(arr: np.ndarray) -> dict[str, Any]:
@@ -69,6 +76,9 @@ def array_to_wire(arr: np.ndarray) -> dict[str, Any]:
     ``data`` is ``bytes`` holding the elements little-endian in C order.
     Raises ``ValueError`` for dtypes outside :data:`WIRE_DTYPES`.
     """
+    name = _NAME_OF.get(arr.dtype)
+    if name is not None and _NATIVE_IS_LITTLE and arr.flags.c_contiguous:
+        return {"dtype": name, "shape": list(arr.shape), "data": arr.tobytes()}
     name = arr.dtype.name
     if name not in WIRE_DTYPES:
         raise ValueError(f"dtype {name!r} cannot travel on the wire (allowed: {WIRE_DTYPES})")
@@ -90,20 +100,21 @@ def array_from_wire(
     Returns:
         A writeable native-byte-order array (a copy of the payload).
     """
-    if set(value) != _WIRE_KEYS:
+    if value.keys() != _WIRE_KEYS:
         raise ValueError(
             f"array map needs exactly the keys {sorted(_WIRE_KEYS)}, got {sorted(value)}"
         )
     dtype_name, shape, data = value["dtype"], value["shape"], value["data"]
-    if not isinstance(dtype_name, str) or dtype_name not in WIRE_DTYPES:
+    dtype = _WIRE_DTYPE.get(dtype_name) if isinstance(dtype_name, str) else None
+    if dtype is None:
         raise ValueError(f"array dtype {dtype_name!r} is not one of {WIRE_DTYPES}")
-    if (
-        not isinstance(shape, list | tuple)
-        or len(shape) > _MAX_NDIM
-        or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape)
-    ):
+    if not isinstance(shape, list | tuple) or len(shape) > _MAX_NDIM:
         raise ValueError(f"array shape must be a list of at most {_MAX_NDIM} ints >= 0")
-    size = math.prod(shape)
+    size = 1
+    for d in shape:
+        if not isinstance(d, int) or isinstance(d, bool) or d < 0:
+            raise ValueError(f"array shape must be a list of at most {_MAX_NDIM} ints >= 0")
+        size *= d
     if size > max_size:
         raise ValueError(f"array of {size} elements exceeds the limit of {max_size}")
     if isinstance(data, str) and allow_text:
@@ -113,14 +124,15 @@ def array_from_wire(
             raise ValueError(f"array data is not valid base64: {exc}") from exc
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ValueError("array data must be binary")
-    dtype = np.dtype(dtype_name).newbyteorder("<")
     if len(data) != size * dtype.itemsize:
         raise ValueError(
             f"array data has {len(data)} bytes, shape {list(shape)} of {dtype_name} "
             f"needs {size * dtype.itemsize}"
         )
     flat = np.frombuffer(data, dtype=dtype, count=size)
-    return flat.astype(dtype.newbyteorder("="), copy=True).reshape(tuple(shape))
+    # a copy: writeable, owning its memory, in native byte order
+    arr = flat.copy() if _NATIVE_IS_LITTLE else flat.astype(dtype.newbyteorder("="))
+    return arr if len(shape) == 1 else arr.reshape(tuple(shape))
 
 
 def arrays_equal(a: object, b: object) -> bool:
@@ -162,7 +174,7 @@ class ArraySpec:
         allow_nonfinite: accept NaN and +-inf in float arrays.
     """
 
-    __slots__ = ("allow_nonfinite", "dtypes", "max_size", "shape")
+    __slots__ = ("_accepted", "_target", "allow_nonfinite", "dtypes", "max_size", "shape")
 
     def __init__(
         self,
@@ -182,6 +194,8 @@ class ArraySpec:
         self.shape = shape
         self.max_size = max_size
         self.allow_nonfinite = allow_nonfinite
+        self._accepted = frozenset(np.dtype(d) for d in dtypes)
+        self._target = np.dtype(dtypes[0])
 
     def __repr__(self) -> str:
         return (
@@ -251,20 +265,23 @@ class ArraySpec:
     def _check(self, arr: np.ndarray) -> np.ndarray:
         if arr.size > self.max_size:
             raise ValueError(f"array of {arr.size} elements exceeds the limit of {self.max_size}")
-        if arr.dtype.name not in self.dtypes:
-            target = np.dtype(self.dtypes[0])
+        if arr.dtype not in self._accepted:
+            target = self._target
             if not np.can_cast(arr.dtype, target, casting="safe"):
                 raise ValueError(
                     f"array dtype {arr.dtype.name} cannot be cast safely to {target.name}"
                 )
             arr = arr.astype(target)
-        if self.shape is not None:
-            ok = arr.ndim == len(self.shape) and all(
-                want is None or want == got
-                for want, got in zip(self.shape, arr.shape, strict=False)
-            )
+        shape = self.shape
+        if shape is not None:
+            ok = arr.ndim == len(shape)
+            if ok:
+                for want, got in zip(shape, arr.shape, strict=True):
+                    if want is not None and want != got:
+                        ok = False
+                        break
             if not ok:
-                want_doc = tuple("*" if d is None else d for d in self.shape)
+                want_doc = tuple("*" if d is None else d for d in shape)
                 raise ValueError(f"array shape {arr.shape} does not match {want_doc}")
         if not self.allow_nonfinite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
             raise ValueError("array contains NaN or inf")

@@ -318,3 +318,28 @@ def test_decode_rejects_random_bytes_always() -> None:
         blob = bytes(rng.integers(0, 256, size=int(rng.integers(1, 200)), dtype=np.uint8))
         with pytest.raises(DecodeError):
             decode(blob, State)
+
+
+def test_arrays_of_any_layout_and_byte_order_travel() -> None:
+    strided = np.arange(18.0)[::2]  # not C-contiguous
+    big = np.arange(3.0).astype(">f8")  # big-endian input
+    fortran = np.asfortranarray(np.arange(6.0).reshape(2, 3))
+    msg = State(robot="r1", scenario="s", episode=0, qpos=strided, qvel=big, extras={"m": fortran})
+    back = decode(encode(msg), State)
+    assert np.array_equal(back.qpos, strided) and np.array_equal(back.qvel, [0.0, 1.0, 2.0])
+    assert back.qvel.dtype == np.float64 and back.qvel.dtype.isnative
+    assert np.array_equal(back.extras["m"], fortran) and back.extras["m"].flags.c_contiguous
+
+
+def test_finite_check_is_exact() -> None:
+    # finite elements whose sum overflows are finite; one inf or NaN among them is not
+    # (guards a cheaper check by the sum, which would need this)
+    huge = np.array([1e308, 1e308, -1e308])
+    assert Command(robot="r", episode=0, ctrl=huge, for_sim_time=0.0).ctrl[0] == 1e308
+    for bad in ([1e308, 1e308, math.inf], [math.inf, -math.inf], [0.0, math.nan]):
+        with pytest.raises(ValidationError, match="NaN or inf"):
+            Command(robot="r", episode=0, ctrl=bad, for_sim_time=0.0)
+    wire = _wire(Command(robot="r", episode=0, ctrl=[0.0, 0.0], for_sim_time=0.0))
+    inf32 = {"dtype": "float32", "shape": [2], "data": np.array([1, np.inf], "<f4").tobytes()}
+    with pytest.raises(DecodeError, match="NaN or inf"):
+        decode(msgpack.packb(wire | {"ctrl": inf32}), Command)
