@@ -297,3 +297,73 @@ def test_close_is_clean_and_final(pair: tuple[Bus, Bus]) -> None:
         b.publish(KEYS.cmd, make_cmd(1))
     with pytest.raises(BusClosedError):
         b.subscribe(KEYS.cmd, Command, lambda m: None)
+
+
+def test_on_transport_thread_subscription(pair: tuple[Bus, Bus]) -> None:
+    """Decoded and handled without a worker thread; still validated, counted, one at a time."""
+    a, b = pair
+    got: list[int] = []
+    active = {"now": 0, "max": 0}
+    lock = threading.Lock()
+
+    def handler(msg: Command) -> None:
+        with lock:
+            active["now"] += 1
+            active["max"] = max(active["max"], active["now"])
+        time.sleep(0.002)
+        with lock:
+            active["now"] -= 1
+            got.append(msg.seq)
+        if msg.seq == 13:
+            raise RuntimeError("boom")
+
+    sub = b.subscribe(KEYS.cmd, Command, handler, on_transport_thread=True)
+    assert not [t for t in threading.enumerate() if t.name == f"{b.name}:sub:{KEYS.cmd}"]
+    assert wait_for(lambda: bool(got), poke=lambda: a.publish(KEYS.cmd, make_cmd(0)))
+    assert sub.wait_idle(1.0)
+    base = sub.stats
+    nan = {"dtype": "float64", "shape": [1], "data": np.array([np.nan]).tobytes()}
+    a.put_bytes(KEYS.cmd, b"\xc1 not msgpack")
+    a.put_bytes(KEYS.cmd, msgpack.packb(msgpack.unpackb(encode(make_cmd(1))) | {"ctrl": nan}))
+    senders = [
+        threading.Thread(target=lambda s=s: [a.publish(KEYS.cmd, make_cmd(s + i)) for i in (0, 2)])
+        for s in (10, 11)
+    ]
+    for t in senders:
+        t.start()
+    for t in senders:
+        t.join()
+    assert wait_for(lambda: {10, 11, 12, 13} <= set(got))
+    assert sub.wait_idle(1.0)
+    stats = sub.stats
+    assert stats.rejected - base.rejected == 2
+    assert stats.received - base.received == 4
+    assert stats.handler_errors - base.handler_errors == 1
+    assert active["max"] == 1
+    # close waits for a call in progress; nothing is handled after it returns
+    entered, release = threading.Event(), threading.Event()
+    slow_got: list[int] = []
+
+    def slow(msg: Command) -> None:
+        entered.set()
+        release.wait(2.0)
+        slow_got.append(msg.seq)
+
+    slow_sub = b.subscribe(KEYS.observation, Command, slow, on_transport_thread=True)
+    pub = threading.Thread(target=lambda: a.publish(KEYS.observation, make_cmd(7)))
+    pub.start()
+    if a.transport == "zenoh":  # interest may need a moment to reach the publisher
+        assert wait_for(entered.is_set, poke=lambda: a.publish(KEYS.observation, make_cmd(7)))
+    assert entered.wait(3.0)
+    closer = threading.Thread(target=slow_sub.close)
+    closer.start()
+    closer.join(0.1)
+    assert closer.is_alive()  # waiting for the handler
+    release.set()
+    closer.join(3.0)
+    pub.join(3.0)
+    assert not closer.is_alive() and slow_got[:1] == [7]
+    n = len(slow_got)
+    a.publish(KEYS.observation, make_cmd(8))
+    wait_for(lambda: False, 0.2)
+    assert len(slow_got) == n

@@ -1,6 +1,8 @@
 """The M3P2I controller service: State + Plan in, Command out.
 
-Subscriptions: ``m3p2i/<robot>/state`` (latest only) and ``m3p2i/<robot>/plan``.
+Subscriptions: ``m3p2i/<robot>/state`` and ``m3p2i/<robot>/plan``, both handled on
+the transport's thread (the handlers only keep the message and wake the control
+thread; a newer State replaces one not yet taken, so only the latest is used).
 The latest plan's alternatives ``PlanAlternative(action, params)`` become
 ``CostSpec(action, params)`` and, through ``scenario.skills``, the
 controller's alternatives and costs. Every new State triggers one M3P2I
@@ -205,8 +207,10 @@ class ControllerNode(Service):
             self.pool_config,
         )
         self._cmd = self.bus.publisher(self.keys.cmd, Command)
-        self.bus.subscribe(self.keys.plan, Plan, self._on_plan)
-        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        # both handlers only store the message and wake the control thread: they run
+        # on the transport's thread, saving a worker thread's wake-up per State
+        self.bus.subscribe(self.keys.plan, Plan, self._on_plan, on_transport_thread=True)
+        self.bus.subscribe(self.keys.state, State, self._on_state, on_transport_thread=True)
         self.bus.queryable(self.keys.controller_state, InfoRequest, ControllerState, self._on_info)
         self._thread = threading.Thread(target=self._loop, name="m3p2i:control", daemon=True)
         self._thread.start()

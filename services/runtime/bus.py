@@ -6,11 +6,16 @@ of handlers to worker threads. A transport (:class:`~.zenoh_bus.ZenohBus`,
 :class:`~.memory.MemoryBus`) implements only the raw byte primitives (the
 ``_``-prefixed abstract methods), so both behave the same by construction.
 
-Handlers never run on the transport's thread: each subscription and queryable
+Handlers run off the transport's thread: each subscription and queryable
 owns a worker thread fed by a mailbox (latest-only for state streams, a
-bounded drop-oldest queue otherwise). A payload that fails to decode is counted
-as rejected, logged (rate-limited), and -- for a query -- answered with an
-error reply; the subscription keeps working.
+bounded drop-oldest queue otherwise). A subscription may opt out with
+``on_transport_thread=True`` for a handler that only stores the message and
+wakes a thread of its own (the controller's State and Plan): it then decodes
+and runs on the transport's thread, one wake-up less per message.
+
+A payload that fails to decode is counted as rejected, logged (rate-limited),
+and -- for a query -- answered with an error reply; the subscription keeps
+working.
 """
 
 from __future__ import annotations
@@ -174,24 +179,35 @@ class Publisher(Generic[M]):
 
 
 class Subscription:
-    """Handle of a subscription, queryable or liveliness subscription."""
+    """Handle of a subscription, queryable or liveliness subscription.
+
+    ``worker`` runs the handler; ``None`` for a subscription whose handler runs
+    on the transport's thread, where ``in_handler`` is held while it runs.
+    """
 
     def __init__(
         self,
         key_expr: str,
         stats: BusStats,
-        worker: Worker[T],
+        worker: Worker[T] | None,
         closer: Closer,
         on_leftover: Callable[[T], None] | None = None,
         on_closed: Callable[[Subscription], None] | None = None,
+        in_handler: threading.RLock | None = None,
     ) -> None:
         self.key_expr = key_expr
         self._stats = stats
-        self._worker: Worker[object] = worker  # type: ignore[assignment]
+        self._worker: Worker[object] | None = worker  # type: ignore[assignment]
         self._closer = closer
         self._on_leftover: Callable[[object], None] | None = on_leftover  # type: ignore[assignment]
         self._on_closed = on_closed
+        self._in_handler = in_handler
         self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
 
     @property
     def stats(self) -> EndpointStats:
@@ -200,19 +216,33 @@ class Subscription:
 
     def wait_idle(self, timeout: float = 1.0) -> bool:
         """Wait until every delivered item was processed; ``False`` on timeout."""
-        return self._worker.wait_idle(timeout)
+        if self._worker is not None:
+            return self._worker.wait_idle(timeout)
+        assert self._in_handler is not None
+        if not self._in_handler.acquire(timeout=timeout):
+            return False
+        self._in_handler.release()
+        return True
 
     def close(self) -> None:
-        """Undeclare from the transport, then stop the worker thread."""
+        """Undeclare from the transport, then stop the worker thread.
+
+        Without a worker, wait for a handler call in progress on the
+        transport's thread to return (unless called from that handler).
+        """
         if self._closed:
             return
         self._closed = True
         try:
             self._closer()
         finally:
-            for item in self._worker.stop():
-                if self._on_leftover is not None:
-                    self._on_leftover(item)
+            if self._worker is not None:
+                for item in self._worker.stop():
+                    if self._on_leftover is not None:
+                        self._on_leftover(item)
+            elif self._in_handler is not None:
+                with self._in_handler:
+                    pass
             if self._on_closed is not None:
                 self._on_closed(self)
 
@@ -367,6 +397,7 @@ class Bus(ABC):
         *,
         latest_only: bool = False,
         queue_size: int = 64,
+        on_transport_thread: bool = False,
     ) -> Subscription:
         """Subscribe to ``key_expr`` (``*`` and ``**`` allowed) with a typed handler.
 
@@ -377,14 +408,17 @@ class Bus(ABC):
                 thread; exceptions are logged and counted.
             latest_only: keep only the newest undelivered message (state streams).
             queue_size: mailbox capacity otherwise (oldest dropped when full).
+            on_transport_thread: decode and call ``handler`` on the transport's
+                thread instead, saving the wake-up of a worker thread (tens of
+                microseconds, more on a busy machine). Only for a handler that
+                returns within microseconds and never blocks (e.g. one that
+                stores the message and wakes a thread of its own): while it
+                runs, the transport delivers nothing else on that link. Calls
+                are still one at a time; nothing is queued, so ``latest_only``
+                and ``queue_size`` do not apply.
         """
         self._check_open()
         validate_key_expr(key_expr)
-        mailbox: Mailbox[tuple[str, bytes]] = Mailbox(1 if latest_only else queue_size)
-
-        def on_sample(key: str, payload: bytes) -> None:
-            if mailbox.put((key, payload)) is not None:
-                self.stats.add(key_expr, "dropped")
 
         def process(item: tuple[str, bytes]) -> None:
             key, payload = item
@@ -400,6 +434,27 @@ class Bus(ABC):
                 n = self.stats.add(key_expr, "handler_errors")
                 if should_log(n):
                     _log.exception("%s: handler of %s failed (%d so far)", self.name, key, n)
+
+        if on_transport_thread:
+            in_handler = threading.RLock()
+            sub: Subscription | None = None
+
+            def on_sample_inline(key: str, payload: bytes) -> None:
+                with in_handler:
+                    if sub is None or not sub.closed:
+                        process((key, payload))
+
+            closer = self._subscribe(key_expr, on_sample_inline)
+            sub = Subscription(
+                key_expr, self.stats, None, closer, on_closed=self._untrack, in_handler=in_handler
+            )
+            return self._track(sub)
+
+        mailbox: Mailbox[tuple[str, bytes]] = Mailbox(1 if latest_only else queue_size)
+
+        def on_sample(key: str, payload: bytes) -> None:
+            if mailbox.put((key, payload)) is not None:
+                self.stats.add(key_expr, "dropped")
 
         worker = Worker(f"{self.name}:sub:{key_expr}", mailbox, process)
         closer = self._subscribe(key_expr, on_sample)

@@ -2,7 +2,8 @@
 
 A :class:`MemoryNetwork` plays the Zenoh network; each :class:`MemoryBus` on it
 plays one session. Puts are delivered on the publisher's thread to the
-subscribers' mailboxes (handlers still run on their worker threads), queries
+subscribers' mailboxes (handlers still run on their worker threads; those of
+``on_transport_thread`` subscriptions on the publisher's thread), queries
 reach every matching queryable and end when all of them finished or at the
 timeout, liveliness tokens vanish when their bus closes.
 """
