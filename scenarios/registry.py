@@ -14,7 +14,14 @@ def _push_pull() -> Any:
     return PushPullScenario()
 
 
+def _pick_place() -> Any:
+    from .pick_place.scenario import PickPlaceScenario
+
+    return PickPlaceScenario()
+
+
 SCENARIOS["push-pull"] = _push_pull
+SCENARIOS["pick-place"] = _pick_place
 
 
 class UnknownScenarioError(KeyError):

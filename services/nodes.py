@@ -27,10 +27,11 @@ from pydantic import BaseModel, ValidationError
 
 from ..schemas.messages import ResetRequest
 from .aip.node import PLAN_INTERFACES, AipConfig, AipNode
-from .bridge.base import BridgeError
+from .bridge.base import BridgeError, RobotBridge
 from .bridge.node import AutoStart, BridgeConfig, BridgeNode
 from .bridge.sim import SimBridge
-from .disturbance.node import DisturbanceNode
+from .bridge.sim_pick_place import PickPlaceSimBridge
+from .disturbance.node import SCHEDULERS, DisturbanceNode
 from .disturbance.script import DisturbanceScript, ScriptError
 from .observer.core import STATE_OBSERVERS, ObserverConfig
 from .observer.node import ObserverNode
@@ -55,7 +56,10 @@ C = TypeVar("C", bound=BaseModel)
 NodeFactory = Callable[[Bus, BusSettings, argparse.Namespace], Service]
 
 #: Bridge scenarios with a simulated robot.
-SIM_BRIDGES: dict[str, Callable[[], SimBridge]] = {"push-pull": SimBridge}
+SIM_BRIDGES: dict[str, Callable[[], RobotBridge]] = {
+    "push-pull": SimBridge,
+    "pick-place": PickPlaceSimBridge,
+}
 
 
 class NodeOptionError(ValueError):
@@ -100,7 +104,9 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     """``--scenario --clock --state-rate --command-timeout --control-period
     --lockstep-wait --lockstep-on-timeout --autostart``."""
     g = parser.add_argument_group("bridge")
-    g.add_argument("--scenario", default="push-pull", help="simulated scenario (push-pull)")
+    g.add_argument(
+        "--scenario", default="push-pull", help="simulated scenario (push-pull|pick-place)"
+    )
     g.add_argument(
         "--clock",
         choices=["realtime", "lockstep"],
@@ -131,7 +137,8 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     g.add_argument(
         "--autostart",
         metavar="CASE,SEED",
-        help="reset to benchmark CASE with SEED at start (e.g. middle-corner,0); without "
+        help="reset to benchmark CASE with SEED at start (e.g. middle-corner,0 or "
+        "vanilla,2); without "
         "it the bridge publishes nothing until a bridge/reset query",
     )
     return parser
@@ -150,14 +157,14 @@ def _autostart(value: str | None) -> AutoStart | None:
 
 
 def _bridge_config(ns: argparse.Namespace) -> BridgeConfig:
-    _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", SIM_BRIDGES)
+    scenario = _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", SIM_BRIDGES)
     auto = _autostart(getattr(ns, "autostart", None))
     config = _options(BridgeConfig, ns, _BRIDGE_FLAGS, autostart=auto)
     if auto is not None:
-        bridge = SIM_BRIDGES[getattr(ns, "scenario", None) or "push-pull"]()
+        bridge = SIM_BRIDGES[scenario]()
         request = ResetRequest(scenario=bridge.scenario, case=auto.case, seed=auto.seed)
         try:
-            bridge.start_for(request)
+            bridge.check_reset(request)
         except BridgeError as exc:
             raise NodeOptionError(f"--autostart: {exc}") from None
     return config
@@ -179,7 +186,7 @@ _OBSERVER_FLAGS = {"scenario": "--scenario", "delta": "--delta", "ori_threshold"
 def add_observer_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``--scenario --delta --ori-threshold``."""
     g = parser.add_argument_group("observer")
-    g.add_argument("--scenario", default="push-pull", help="scenario (push-pull)")
+    g.add_argument("--scenario", default="push-pull", help="scenario (push-pull|pick-place)")
     g.add_argument("--delta", type=float, help="box-goal distance of 'at goal', m (default 0.15)")
     g.add_argument(
         "--ori-threshold", type=float, help="orientation error bound of 'at goal' (default 0.1)"
@@ -188,7 +195,13 @@ def add_observer_arguments(parser: argparse.ArgumentParser) -> argparse.Argument
 
 
 def _observer_config(ns: argparse.Namespace) -> ObserverConfig:
-    _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", STATE_OBSERVERS)
+    scenario = _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", STATE_OBSERVERS)
+    if scenario != "push-pull":
+        for field, flag in (("delta", "--delta"), ("ori_threshold", "--ori-threshold")):
+            if getattr(ns, field, None) is not None:
+                raise NodeOptionError(
+                    f"{flag}: applies to push-pull; {scenario} uses its scenario's thresholds"
+                )
     return _options(ObserverConfig, ns, _OBSERVER_FLAGS)
 
 
@@ -207,7 +220,7 @@ _AIP_FLAGS = {"scenario": "--scenario", "planner_period": "--planner-period"}
 def add_aip_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``--scenario --planner-period``."""
     g = parser.add_argument_group("aip")
-    g.add_argument("--scenario", default="push-pull", help="scenario (push-pull)")
+    g.add_argument("--scenario", default="push-pull", help="scenario (push-pull|pick-place)")
     g.add_argument("--planner-period", type=float, help="planner period in sim time, s (default 1)")
     return parser
 
@@ -226,8 +239,13 @@ def make_aip(bus: Bus, settings: BusSettings, ns: argparse.Namespace) -> AipNode
 
 # -- disturbance ----------------------------------------------------------------------
 def add_disturbance_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``--script``."""
+    """``--scenario --script``."""
     g = parser.add_argument_group("disturbance")
+    g.add_argument(
+        "--scenario",
+        default="push-pull",
+        help="scenario (push-pull|pick-place); pick-place moves the cubes in its reactive case",
+    )
     g.add_argument(
         "--script",
         metavar="PATH",
@@ -238,9 +256,15 @@ def add_disturbance_arguments(parser: argparse.ArgumentParser) -> argparse.Argum
 
 
 def _script(ns: argparse.Namespace) -> DisturbanceScript:
+    scenario = _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", SCHEDULERS)
     path = getattr(ns, "script", None)
     if path is None:
         return DisturbanceScript()
+    if scenario != "push-pull":
+        raise NodeOptionError(
+            f"--script: disturbance scripts are push-pull's; {scenario} runs its own "
+            "(the pick-place reactive case's hand)"
+        )
     try:
         return DisturbanceScript.load(path)
     except ScriptError as exc:
@@ -248,9 +272,14 @@ def _script(ns: argparse.Namespace) -> DisturbanceScript:
 
 
 def make_disturbance(bus: Bus, settings: BusSettings, ns: argparse.Namespace) -> DisturbanceNode:
-    """A :class:`DisturbanceNode` running ``--script``."""
+    """A :class:`DisturbanceNode` of ``--scenario`` running ``--script``."""
     return DisturbanceNode(
-        bus, _script(ns), robot=settings.robot, service_id=settings.service_id, owns_bus=True
+        bus,
+        _script(ns),
+        scenario=getattr(ns, "scenario", None) or "push-pull",
+        robot=settings.robot,
+        service_id=settings.service_id,
+        owns_bus=True,
     )
 
 

@@ -2,8 +2,9 @@
 
 Keys (robot namespace ``m3p2i/<robot>/``):
 
-- subscribes :class:`Observation` on ``observation`` and :class:`State` on
-  ``state`` (latest only; only its ``extras["goal"]`` (2,) m is used);
+- subscribes :class:`Observation` on ``observation`` and, for a scenario
+  whose actions need the goal (push-pull), :class:`State` on ``state``
+  (latest only; only its ``extras["goal"]`` (2,) m is used);
 - publishes :class:`Plan` on ``plan`` every time the planner ran (1 Hz of sim
   time, and at once when the observation changes; see :class:`PlannerClock`);
 - answers ``planner/state`` (:class:`InfoRequest` -> :class:`PlannerState`).
@@ -19,7 +20,11 @@ Observations of another robot, or with unknown factors or out-of-range values,
 are counted as rejected on the observation key and leave the beliefs as they were.
 
 Plan alternatives: ``PlanAlternative(action, params={"obj": "box", "goal":
-[x, y]}, cost=action)``, best first.
+[x, y]}, cost=action)``, best first. Pick-place needs no goal (the cubes'
+poses reach the controller's costs through the State): its observations are
+planned on arrival, and its alternatives are ``reach(grasp=top|side)``,
+``pick``, ``prePlace`` and ``place`` (see
+:func:`~m3p2i_aip.services.plan_sources_pick_place.pick_place_interface`).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -42,6 +48,7 @@ from ...schemas.messages import (
     State,
 )
 from ...schemas.messages import ParamValue as WireParam
+from ..plan_sources_pick_place import pick_place_interface
 from ..runtime.bus import Bus, Publisher
 from ..runtime.service import Service
 from .clock import PlannerClock
@@ -53,7 +60,13 @@ from .scenarios import build_agent
 from .selection import Plan as CorePlan
 from .templates import ParamValue
 
-__all__ = ["PLAN_INTERFACES", "AipConfig", "AipNode", "push_pull_interface"]
+__all__ = [
+    "PLAN_INTERFACES",
+    "AipConfig",
+    "AipNode",
+    "ScenarioPlanning",
+    "push_pull_interface",
+]
 
 GoalFn = Callable[[], list[float]]
 
@@ -84,9 +97,24 @@ def push_pull_interface(goal: GoalFn) -> PlanInterface:
     return PlanInterface({"push": builder("push"), "pull": builder("pull")})
 
 
-#: Scenario name -> plan interface factory (given the goal getter).
-PLAN_INTERFACES: dict[str, Callable[[GoalFn], PlanInterface]] = {
-    "push-pull": push_pull_interface,
+@dataclass(frozen=True)
+class ScenarioPlanning:
+    """How the node plans a scenario.
+
+    Attributes:
+        interface: plan interface factory, given the goal getter (m).
+        needs_goal: whether the actions take the goal from ``extras["goal"]``
+            of the States (then an observation waits for a State of its episode).
+    """
+
+    interface: Callable[[GoalFn], PlanInterface]
+    needs_goal: bool = True
+
+
+#: Scenario name -> its plan interface factory and whether it needs the goal.
+PLAN_INTERFACES: dict[str, ScenarioPlanning] = {
+    "push-pull": ScenarioPlanning(push_pull_interface),
+    "pick-place": ScenarioPlanning(lambda goal: pick_place_interface(), needs_goal=False),
 }
 
 
@@ -129,7 +157,7 @@ class AipNode(Service):
         )  # fmt: skip
         self.config = config or AipConfig()
         try:
-            make_interface = PLAN_INTERFACES[self.config.scenario]
+            planning = PLAN_INTERFACES[self.config.scenario]
         except KeyError:
             known = ", ".join(sorted(PLAN_INTERFACES))
             raise ValueError(
@@ -139,8 +167,9 @@ class AipNode(Service):
         self.planner = Planner(
             build_agent(self.config.scenario),
             PlannerClock(self.config.planner_period),
-            make_interface(self._goal_list),
+            planning.interface(self._goal_list),
         )
+        self.needs_goal = planning.needs_goal
         self._episode: int | None = None
         self._goals: dict[int, np.ndarray] = {}
         self._pending: Observation | None = None
@@ -155,7 +184,8 @@ class AipNode(Service):
     def setup(self) -> None:
         """Declare the Plan publisher, the subscriptions and the planner/state queryable."""
         self._pub = self.bus.publisher(self.keys.plan, Plan)
-        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        if self.needs_goal:
+            self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
         self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
         self.bus.queryable(self.keys.planner_state, InfoRequest, PlannerState, self._on_info)
 
@@ -205,7 +235,7 @@ class AipNode(Service):
             self._reject(str(exc))
             return
         with self._lock:
-            if obs.episode not in self._goals:
+            if self.needs_goal and obs.episode not in self._goals:
                 self._pending = obs
                 return
             self._plan(obs)

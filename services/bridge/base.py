@@ -90,6 +90,21 @@ class RobotBridge(ABC):
                 the previous episode then goes on unchanged.
         """
 
+    def check_reset(self, request: ResetRequest) -> None:
+        """Raise :class:`BridgeError` if :meth:`reset` would refuse ``request``,
+        without touching the robot (``--autostart`` is checked before the bus opens).
+
+        The default checks only the scenario name.
+        """
+        self.check_scenario(request)
+
+    def check_scenario(self, request: ResetRequest) -> None:
+        """:class:`BridgeError` naming ``scenario`` unless ``request`` is for this robot's."""
+        if request.scenario != self.scenario:
+            raise BridgeError(
+                "scenario", f"this bridge runs {self.scenario!r}, not {request.scenario!r}"
+            )
+
     def advance(self, duration: float) -> None:
         """Let ``duration`` seconds of robot time pass with the current command.
 

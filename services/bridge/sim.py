@@ -111,10 +111,7 @@ class SimBridge(RobotBridge):
 
     def reset(self, request: ResetRequest) -> int:
         """Build and validate the start, then rebuild the world; return the new episode id."""
-        if request.scenario != self.scenario:
-            raise BridgeError(
-                "scenario", f"this bridge runs {self.scenario!r}, not {request.scenario!r}"
-            )
+        self.check_scenario(request)
         start = self.start_for(request)
         self.world = PushPullWorld(self.cfg.arena, start)
         self.hold()
@@ -129,6 +126,11 @@ class SimBridge(RobotBridge):
             start.goal,
         )
         return self.episode
+
+    def check_reset(self, request: ResetRequest) -> None:
+        """Check the scenario, build and validate the start (raises :class:`BridgeError`)."""
+        self.check_scenario(request)
+        self.start_for(request)
 
     def start_for(self, request: ResetRequest) -> Start:
         """The validated :class:`Start` of ``request`` (raises :class:`BridgeError`)."""

@@ -31,6 +31,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from ...scenarios.pick_place.scene import CUBE_A, CUBE_B, SceneConfig
+from ...schemas.messages import DisturbanceKind
 
 __all__ = [
     "DISTURBANCES",
@@ -46,7 +47,7 @@ Array = npt.NDArray[np.float64]
 
 DISTURBANCES: tuple[str, ...] = ("move_a_reaching", "steal_a", "move_b_carrying")
 #: Each disturbance as a Disturbance message's (kind, target).
-DISTURBANCE_KINDS: dict[str, tuple[str, str]] = {
+DISTURBANCE_KINDS: dict[str, tuple[DisturbanceKind, str]] = {
     "move_a_reaching": ("move_object", CUBE_A),
     "steal_a": ("steal", CUBE_A),
     "move_b_carrying": ("move_object", CUBE_B),

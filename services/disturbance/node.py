@@ -2,25 +2,56 @@
 
 Keys (robot namespace ``m3p2i/<robot>/``):
 
-- subscribes :class:`State` on ``state`` (latest only: sim time, robot and goal
-  positions for the script) and :class:`Observation` on ``observation``;
-- publishes :class:`Disturbance` on ``disturbance`` (each script entry once per
-  episode, see :mod:`.script`);
+- subscribes :class:`State` on ``state`` (push-pull: latest only, sim time,
+  robot and goal positions for the script; pick-place: every State, paired
+  with its Observation) and :class:`Observation` on ``observation``;
+- publishes :class:`Disturbance` on ``disturbance``: push-pull, each script
+  entry once per episode (see :mod:`.script`); pick-place, the reactive
+  case's three cube moves (see :mod:`.pick_place`);
 - answers ``disturbance/inject`` (:class:`Disturbance` -> :class:`Ack`): the
-  request is checked (robot, kind/target pair, finite pose) and forwarded on
-  ``disturbance``; ``Ack.ok`` is False with the reason otherwise.
+  request is checked (robot, kind/target pair of the scenario, finite pose)
+  and forwarded on ``disturbance``; ``Ack.ok`` is False with the reason otherwise.
+
+A State or Observation the scenario's scheduler cannot read is counted as
+rejected on its key and skipped.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
+from typing import Protocol
 
 from ...schemas.messages import Ack, Disturbance, Observation, State
 from ..runtime.bus import Bus, Publisher
 from ..runtime.service import Service
+from .pick_place import CubeHandScheduler, HandInputError
 from .script import DisturbanceScheduler, DisturbanceScript, check_disturbance
 
-__all__ = ["DisturbanceNode"]
+__all__ = ["SCHEDULERS", "DisturbanceNode", "Scheduler"]
+
+
+class Scheduler(Protocol):
+    """Decides the disturbances due on each State and Observation."""
+
+    def on_state(self, state: State) -> list[Disturbance]: ...
+
+    def on_observation(self, obs: Observation) -> list[Disturbance]: ...
+
+
+def _pick_place(script: DisturbanceScript, robot: str) -> Scheduler:
+    if script.disturbances:
+        raise ValueError(
+            "disturbance scripts are push-pull's; pick-place runs the reactive case's hand"
+        )
+    return CubeHandScheduler(robot)
+
+
+#: Scenario name -> ``(script, robot) -> scheduler``.
+SCHEDULERS: dict[str, Callable[[DisturbanceScript, str], Scheduler]] = {
+    "push-pull": DisturbanceScheduler,
+    "pick-place": _pick_place,
+}
 
 
 class DisturbanceNode(Service):
@@ -28,7 +59,8 @@ class DisturbanceNode(Service):
 
     Args:
         bus: the bus.
-        script: the disturbance script (empty: injection only).
+        script: the disturbance script (empty: injection only; push-pull).
+        scenario: a key of :data:`SCHEDULERS`.
         robot: robot namespace.
         service_id: instance id.
         health_period: seconds between Health messages.
@@ -43,6 +75,7 @@ class DisturbanceNode(Service):
         bus: Bus,
         script: DisturbanceScript | None = None,
         *,
+        scenario: str = "push-pull",
         robot: str,
         service_id: str = "0",
         health_period: float = 1.0,
@@ -52,7 +85,13 @@ class DisturbanceNode(Service):
             bus, "disturbance", robot=robot, service_id=service_id,
             health_period=health_period, owns_bus=owns_bus,
         )  # fmt: skip
-        self.scheduler = DisturbanceScheduler(script or DisturbanceScript(), self.keys.robot)
+        try:
+            make = SCHEDULERS[scenario]
+        except KeyError:
+            known = ", ".join(sorted(SCHEDULERS))
+            raise ValueError(f"no disturbances for scenario {scenario!r}; known: {known}") from None
+        self.scenario = scenario
+        self.scheduler: Scheduler = make(script or DisturbanceScript(), self.keys.robot)
         self._lock = threading.Lock()
         self._pub: Publisher[Disturbance] | None = None
         self.sent = 0
@@ -60,7 +99,11 @@ class DisturbanceNode(Service):
     def setup(self) -> None:
         """Declare the Disturbance publisher, the subscriptions and the inject queryable."""
         self._pub = self.bus.publisher(self.keys.disturbance, Disturbance)
-        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        # the pick-place hand pairs every Observation with its State: keep them all
+        paired = isinstance(self.scheduler, CubeHandScheduler)
+        self.bus.subscribe(
+            self.keys.state, State, self._on_state, latest_only=not paired, queue_size=64
+        )
         self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
         self.bus.queryable(self.keys.disturbance_inject, Disturbance, Ack, self._on_inject)
 
@@ -73,12 +116,21 @@ class DisturbanceNode(Service):
             disturbance.kind, disturbance.target,
         )  # fmt: skip
 
+    def _reject(self, key: str, reason: str) -> None:
+        n = self.bus.stats.add(key, "rejected")
+        if n in (1, 10, 100) or n % 1000 == 0:
+            self.log.warning("rejected a message on %s (%d so far): %s", key, n, reason)
+
     def _on_state(self, state: State) -> None:
         if state.robot != self.keys.robot:
             self.bus.stats.add(self.keys.state, "rejected")
             return
-        with self._lock:
-            due = self.scheduler.on_state(state)
+        try:
+            with self._lock:
+                due = self.scheduler.on_state(state)
+        except HandInputError as exc:
+            self._reject(self.keys.state, str(exc))
+            return
         for disturbance in due:
             self._send(disturbance, "scripted")
 
@@ -86,13 +138,17 @@ class DisturbanceNode(Service):
         if obs.robot != self.keys.robot:
             self.bus.stats.add(self.keys.observation, "rejected")
             return
-        with self._lock:
-            due = self.scheduler.on_observation(obs)
+        try:
+            with self._lock:
+                due = self.scheduler.on_observation(obs)
+        except HandInputError as exc:
+            self._reject(self.keys.observation, str(exc))
+            return
         for disturbance in due:
             self._send(disturbance, "scripted")
 
     def _on_inject(self, disturbance: Disturbance) -> Ack:
-        error = check_disturbance(disturbance, self.keys.robot)
+        error = check_disturbance(disturbance, self.keys.robot, self.scenario)
         if error is not None:
             self.bus.stats.add(self.keys.disturbance_inject, "rejected")
             self.log.warning("refused injected disturbance: %s", error)

@@ -35,6 +35,7 @@ from ...scenarios.push_pull.world import Start
 from ...schemas.messages import Disturbance, DisturbanceKind, Observation, State
 
 __all__ = [
+    "SCENARIO_TARGETS",
     "TARGETS",
     "DisturbanceScheduler",
     "DisturbanceScript",
@@ -52,6 +53,11 @@ TARGETS: dict[str, str] = {
     "steal": "box",
     "start_obstacle": "dyn_obstacle",
     "stop_obstacle": "dyn_obstacle",
+}
+#: Scenario -> kind -> the targets it applies to (what ``disturbance/inject`` accepts).
+SCENARIO_TARGETS: dict[str, dict[str, tuple[str, ...]]] = {
+    "push-pull": {kind: (target,) for kind, target in TARGETS.items()},
+    "pick-place": {"move_object": ("cube_a", "cube_b"), "steal": ("cube_a", "cube_b")},
 }
 
 
@@ -129,15 +135,25 @@ class DisturbanceScript(BaseModel):
             ) from None
 
 
-def check_disturbance(disturbance: Disturbance, robot: str) -> str | None:
-    """Why ``disturbance`` cannot be applied to ``robot`` (push-pull), or None if it can."""
+def check_disturbance(
+    disturbance: Disturbance, robot: str, scenario: str = "push-pull"
+) -> str | None:
+    """Why ``disturbance`` cannot be applied to ``robot`` in ``scenario``, or None if it can."""
     if disturbance.robot != robot:
         return f"robot: this injector serves {robot!r}, not {disturbance.robot!r}"
-    expected = TARGETS[disturbance.kind]
-    if disturbance.target != expected:
-        return f"target: {disturbance.kind} applies to {expected!r}, not {disturbance.target!r}"
+    kinds = SCENARIO_TARGETS[scenario]
+    if disturbance.kind not in kinds:
+        return f"kind: {scenario} supports {', '.join(kinds)}, not {disturbance.kind!r}"
+    expected = kinds[disturbance.kind]
+    if disturbance.target not in expected:
+        return (
+            f"target: {disturbance.kind} applies to {' or '.join(map(repr, expected))}, "
+            f"not {disturbance.target!r}"
+        )
     if disturbance.pose is not None and not np.isfinite(disturbance.pose).all():
         return "pose: must be finite"
+    if scenario == "pick-place" and disturbance.pose is None:
+        return f"pose: pick-place {disturbance.kind} needs the pose to put the cube at"
     return None
 
 

@@ -38,6 +38,8 @@ class ObserverConfig(BaseModel):
         scenario: scenario name (a key of :data:`STATE_OBSERVERS`).
         delta: push-pull: box-goal distance below which the box is at the goal, m.
         ori_threshold: push-pull: bound on the orientation error phi (in [0, 2]).
+
+    Pick-place takes its thresholds from the scenario (``PickPlaceConfig().observer``).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -83,9 +85,17 @@ class PushPullStateObserver:
         return observe_goal(errors, self.config)
 
 
+def _pick_place(config: ObserverConfig) -> StateObserver:
+    """The pick-place observer (its module imports the scenario bundle: loaded on use)."""
+    from .pick_place import PickPlaceStateObserver
+
+    return PickPlaceStateObserver(config)
+
+
 #: Scenario name -> factory of its state observer.
 STATE_OBSERVERS: dict[str, Callable[[ObserverConfig], StateObserver]] = {
     "push-pull": PushPullStateObserver,
+    "pick-place": _pick_place,
 }
 
 
