@@ -8,6 +8,10 @@ hosts. This process then acts as a client: it resets the bridge for each
 episode, follows states and observations, prints a status line and, with
 ``--until-done``, exits after one episode with its result. Every child is
 stopped on exit, Ctrl-C or SIGTERM.
+
+Scenarios: ``push-pull`` and ``pick-place``; what differs between them (cases,
+defaults, the observation that ends an episode, status line, result fields)
+is in :mod:`.stack_views`.
 """
 
 from __future__ import annotations
@@ -28,8 +32,6 @@ from typing import Any
 
 import numpy as np
 
-from ..scenarios.push_pull.cases import CASES
-from ..scenarios.push_pull.observer import goal_errors
 from ..schemas import keys
 from ..schemas.messages import (
     ControllerState,
@@ -43,6 +45,7 @@ from ..schemas.messages import (
 from ..services.runtime import BusSettings, NoReplyError, Router, open_bus
 from .errors import UsageError
 from .output import write_json
+from .stack_views import VIEWS, EpisodeView, make_view, sim_key
 
 log = logging.getLogger("m3p2i.up")
 
@@ -50,8 +53,13 @@ SERVICES = ("bridge", "observer", "aip", "m3p2i", "disturbance")
 
 
 def add_up_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="scenario name (push-pull)")
-    p.add_argument("--case", default="corner-corner", help="|".join(CASES))
+    p.add_argument("scenario", help="scenario name: push-pull | pick-place")
+    p.add_argument(
+        "--case",
+        default=None,
+        help="push-pull: middle-corner|corner-corner (corner-corner); "
+        "pick-place: vanilla|reactive|shelf|table (vanilla)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint of the embedded router")
     p.add_argument("--robot", default="robot0", help="robot namespace")
@@ -59,7 +67,12 @@ def add_up_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, help="write the (last) episode result here")
     p.add_argument("--workers", type=int, default=0, help="remote rollout worker processes")
     p.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
-    p.add_argument("--timeout", type=float, default=60.0, help="episode timeout, sim seconds")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="episode timeout, sim seconds (push-pull 60, pick-place 20)",
+    )
     p.add_argument(
         "--episodes", type=int, default=0, help="stop after N episodes (0: until Ctrl-C)"
     )
@@ -170,15 +183,22 @@ def _robot_keys(robot: str) -> keys.RobotKeys:
         raise UsageError("robot", str(err)) from None
 
 
-def _validate(args: argparse.Namespace) -> None:
-    from ..scenarios.registry import scenario_names
-
-    if args.scenario not in scenario_names():
+def _validate(args: argparse.Namespace) -> EpisodeView:
+    """Check the options and fill the scenario's defaults; return the scenario's view."""
+    if args.scenario not in VIEWS:
         raise UsageError(
-            "scenario", f"unknown scenario {args.scenario!r}; known: {', '.join(scenario_names())}"
+            "scenario", f"unknown scenario {args.scenario!r}; known: {', '.join(sorted(VIEWS))}"
         )
-    if args.case not in CASES:
-        raise UsageError("case", f"unknown case {args.case!r}; known: {', '.join(CASES)}")
+    view = make_view(args.scenario)
+    if args.case is None:
+        args.case = view.default_case
+    if args.timeout is None:
+        args.timeout = view.default_timeout
+    if args.case not in view.cases:
+        raise UsageError(
+            "case",
+            f"unknown {args.scenario} case {args.case!r}; known: {', '.join(view.cases)}",
+        )
     if args.workers < 0:
         raise UsageError("workers", "must be >= 0")
     if args.seed < 0:
@@ -196,26 +216,29 @@ def _validate(args: argparse.Namespace) -> None:
         raise UsageError(
             "listen", f"expected an endpoint like tcp/127.0.0.1:7447, got {args.listen!r}"
         )
+    return view
 
 
-def _children(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+def _children(args: argparse.Namespace, view: EpisodeView) -> list[tuple[str, list[str]]]:
     ep, robot = args.listen, args.robot
     lock = args.clock == "lockstep"
+    sc = ["--scenario", args.scenario]
+
+    def extra(service: str) -> list[str]:
+        return view.child_args(service, args.seed)
+
+    bridge = [*sc, "--clock", args.clock, "--lockstep-wait", "0.5", *extra("bridge")]
+    disturbance = [*sc] if args.scenario != "push-pull" else []
     out = [
+        ("bridge", child_command("bridge", ep, robot, bridge)),
+        ("observer", child_command("observer", ep, robot, [*sc, *extra("observer")])),
+        ("aip", child_command("aip", ep, robot, [*sc, *extra("aip")])),
         (
-            "bridge",
-            child_command(
-                "bridge",
-                ep,
-                robot,
-                ["--scenario", args.scenario, "--clock", args.clock, "--lockstep-wait", "0.5"],
-            ),
+            "disturbance",
+            child_command("disturbance", ep, robot, [*disturbance, *extra("disturbance")]),
         ),
-        ("observer", child_command("observer", ep, robot, ["--scenario", args.scenario])),
-        ("aip", child_command("aip", ep, robot, ["--scenario", args.scenario])),
-        ("disturbance", child_command("disturbance", ep, robot, [])),
     ]
-    ctrl = ["--scenario", args.scenario, "--pace", "lockstep" if lock else "realtime"]
+    ctrl = [*sc, "--pace", "lockstep" if lock else "realtime", *extra("m3p2i")]
     ctrl += ["--remote"] if args.workers > 0 else ["--no-remote"]
     if args.threads is not None:
         ctrl += ["--threads", str(args.threads)]
@@ -251,7 +274,11 @@ def _wait_for_services(bus: Any, args: argparse.Namespace, stack: Stack) -> None
 
 
 def _result(
-    args: argparse.Namespace, watch: EpisodeWatch, hz: list[float], wall: float
+    args: argparse.Namespace,
+    watch: EpisodeWatch,
+    view: EpisodeView,
+    hz: list[float],
+    wall: float,
 ) -> dict[str, Any]:
     st = watch.state
     if watch.goal_time is not None:
@@ -266,17 +293,16 @@ def _result(
             )
     if st is None:
         raise RuntimeError("no state was received in the episode")
-    box = np.asarray(st.extras["box_pose"])
-    goal = np.asarray(st.extras["goal"])
-    err = goal_errors(box[:3], box[3:7], goal)
-    contacts = float(np.asarray(st.extras.get("contacts", np.zeros(1))).reshape(-1)[0])
+    with watch.lock:
+        recent = dict(watch.recent)
+    head: dict[str, Any] = {"scenario": args.scenario}
+    if args.scenario != "push-pull":
+        head["case"] = args.case
     return {
-        "scenario": args.scenario,
+        **head,
         "success": watch.goal_reached,
         "time": round(st.sim_time, 4),
-        "pos_error": round(err.pos, 5),
-        "ori_error": round(err.ori, 5),
-        "collisions": int(contacts > 0),
+        **view.result(st, recent),
         "controller_hz_median": round(float(np.median(hz)), 2) if hz else 0.0,
         "alternatives_seen": list(watch.seen),
         "plans": list(watch.plans),
@@ -307,21 +333,32 @@ def run_episode(
 ) -> dict[str, Any]:
     """Reset the bridge for (case, seed) and follow the episode to its end.
 
+    The episode ends on the scenario's success observation (``goal == 0``,
+    ``placed == 0``; see :mod:`.stack_views`) or at ``args.timeout`` s of sim time.
     ``on_state`` / ``on_observation`` also see every State / Observation of
     the episode (on the subscriptions' threads), so that a benchmark measures
     through the same subscriptions instead of adding its own.
     """
     rk = _robot_keys(args.robot)
+    view = make_view(args.scenario)
+    done_factor, done_value = view.done
     args._current_seed = seed
-    reply = bus.get_one(
-        rk.bridge_reset,
-        ResetRequest(scenario=args.scenario, case=args.case, seed=seed),
-        ResetReply,
-        timeout=10.0,
-    )
-    if not reply.ok:
-        raise UsageError("reset", reply.error)
-    watch = EpisodeWatch(episode=reply.episode)
+    watch = EpisodeWatch()
+    # subscribed before the reset, so that the episode's first messages (the
+    # plan of t = 0) are not missed: until the reply names the episode they are
+    # kept, then replayed in order (the gate serialises the handlers)
+    gate = threading.Lock()
+    early: list[tuple[Callable[[Any], None], Any]] = []
+
+    def gated(handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        def run(msg: Any) -> None:
+            with gate:
+                if watch.episode < 0:
+                    early.append((handler, msg))
+                    return
+                handler(msg)
+
+        return run
 
     def on_state_msg(msg: State) -> None:
         if msg.episode == watch.episode:
@@ -329,7 +366,7 @@ def run_episode(
                 on_state(msg)
             with watch.lock:
                 watch.state = msg
-                watch.recent[round(msg.sim_time, 6)] = msg
+                watch.recent[sim_key(msg.sim_time)] = msg
                 if len(watch.recent) > 256:
                     del watch.recent[min(watch.recent)]
             watch.changed.set()
@@ -339,14 +376,16 @@ def run_episode(
             return
         if on_observation is not None:
             on_observation(msg)
-        if msg.values.get("goal") == 0 and not watch.goal_reached:
-            watch.goal_time = round(msg.sim_time, 6)  # the episode ends at this state
+        view.on_observation(msg)
+        if msg.values.get(done_factor) == done_value and not watch.goal_reached:
+            watch.goal_time = sim_key(msg.sim_time)  # the episode ends at this state
             watch.goal_reached = True
             watch.changed.set()
 
     def on_plan(msg: Plan) -> None:
         if msg.episode != watch.episode:
             return
+        view.on_plan(msg)
         ks = tuple(f"{a.action}({a.params})" for a in msg.alternatives)
         with watch.lock:
             if ks != watch.last_plan_keys:
@@ -365,10 +404,29 @@ def run_episode(
                         watch.seen.append(a.action)
 
     subs = [
-        bus.subscribe(rk.state, State, on_state_msg, queue_size=256),
-        bus.subscribe(rk.observation, Observation, on_obs, queue_size=256),
-        bus.subscribe(rk.plan, Plan, on_plan),
+        bus.subscribe(rk.state, State, gated(on_state_msg), queue_size=256),
+        bus.subscribe(rk.observation, Observation, gated(on_obs), queue_size=256),
+        bus.subscribe(rk.plan, Plan, gated(on_plan)),
     ]
+    try:
+        reply = bus.get_one(
+            rk.bridge_reset,
+            ResetRequest(scenario=args.scenario, case=args.case, seed=seed),
+            ResetReply,
+            timeout=10.0,
+        )
+        if not reply.ok:
+            raise UsageError("reset", reply.error)
+        with gate:
+            watch.episode = reply.episode
+            for handler, msg in early:
+                handler(msg)
+            early.clear()
+        subs.extend(view.subscribe(bus, rk))
+    except BaseException:
+        for sub in subs:
+            sub.close()
+        raise
     hz: list[float] = []
     t_wall = time.monotonic()
     next_status = t_wall
@@ -384,6 +442,9 @@ def run_episode(
                 break
             if stack is not None and stack.dead():
                 raise RuntimeError(f"a service died: {', '.join(stack.dead())}")
+            with watch.lock:
+                recent = dict(watch.recent)
+            view.poll(bus, rk, recent)
             now = time.monotonic()
             if now > wall_limit:
                 raise RuntimeError(
@@ -400,19 +461,16 @@ def run_episode(
                 if cs is not None and cs.rate_hz > 0:
                     hz.append(cs.rate_hz)
                 if not args.quiet:
-                    print(_status_line(st, cs), flush=True)
-        return _result(args, watch, hz, time.monotonic() - t_wall)
+                    print(_status_line(st, cs, view), flush=True)
+        return _result(args, watch, view, hz, time.monotonic() - t_wall)
     finally:
         for s in subs:
             s.close()
 
 
-def _status_line(st: State | None, cs: ControllerState | None) -> str:
+def _status_line(st: State | None, cs: ControllerState | None, view: EpisodeView) -> str:
     if st is None:
         return "waiting for the first state ..."
-    box = np.asarray(st.extras["box_pose"])
-    goal = np.asarray(st.extras["goal"])
-    dist = float(np.linalg.norm(box[:2] - goal[:2]))
     plan = "-"
     shares = ""
     rate = 0.0
@@ -423,14 +481,14 @@ def _status_line(st: State | None, cs: ControllerState | None) -> str:
         )
         rate = cs.rate_hz
     return (
-        f"t={st.sim_time:6.2f}s plan=[{plan}] share[{shares}] dist={dist:.3f} m "
+        f"t={st.sim_time:6.2f}s plan=[{plan}] share[{shares}] {view.status(st, cs)} "
         f"controller={rate:.1f} Hz"
     )
 
 
 def cmd_up(args: argparse.Namespace) -> int:
     """Start router and services, run episodes, stop everything."""
-    _validate(args)
+    view = _validate(args)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -443,7 +501,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     try:
         router_settings = BusSettings(mode="router", listen=[args.listen])
         with Router(router_settings):
-            for name, cmd in _children(args):
+            for name, cmd in _children(args, view):
                 if name not in args.skip:
                     stack.spawn(name, cmd)
             client = BusSettings(
@@ -465,7 +523,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                         f"result: {'SUCCESS' if result['success'] else 'FAIL'} "
                         f"episode={done} seed={seed} "
                         f"time={result['time']:.2f}s pos_error={result['pos_error']:.4f}m "
-                        f"ori_error={result['ori_error']:.4f} collisions={result['collisions']} "
+                        f"{view.result_line(result)} "
                         f"controller_hz_median={result['controller_hz_median']:.1f}",
                         flush=True,
                     )
