@@ -6,22 +6,29 @@
    stack of ``m3p2i up`` does). A publisher process sends State, Command,
    Observation and Plan messages (the stack's own models and codec) at
    100 Hz; this process subscribes through the runtime (decode + validation
-   + handler thread, as every service does) and takes the one-way latency
-   from the message's wall time (one host, one clock). Plain zenoh-python
-   with the same session configuration and 8-byte payloads is measured in
-   the same run as the floor.
-2. The stack in lock-step: one push-pull episode; per control step the
+   + handler) and takes the one-way latency from the message's wall time
+   (one host, one clock). Each type is measured with both dispatches of the
+   runtime: ``worker`` (the handler on the subscription's worker thread, as
+   most services do) and ``transport_thread`` (decoded and handled on the
+   transport's thread, as the controller takes State and Plan). Plain
+   zenoh-python with the same session configuration and 8-byte payloads is
+   measured in the same run as the floor.
+2. The stack in lock-step: push-pull episodes; per control step the
    state -> observation hop (observer) and the state -> command hop
    (controller, which includes its own iteration; the iteration time it
    reports is subtracted to give the transport overhead).
 3. The controller rate in the stack (control steps per wall second, from
    the reset to the end of the episode; the services are up before) against
-   the same episode in-process.
+   the same episode in-process. The machine's speed drifts, so the two are
+   measured in ``repeats`` pairs, each pair on a fresh stack, in alternating
+   order (stack first, then in-process first); the ratio is the median of
+   the pairs' ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import threading
@@ -172,40 +179,51 @@ def _raw_hop(endpoint: str, topology: Topology, count: int) -> dict[str, Any]:
     return _pct(lat) if lat else {"n": 0}
 
 
-def measure_hops(count: int = 500, topologies: tuple[Topology, ...] = TOPOLOGIES) -> dict[str, Any]:
+Dispatch = Literal["worker", "transport_thread"]
+DISPATCHES: tuple[Dispatch, ...] = ("worker", "transport_thread")
+
+
+def measure_hops(
+    count: int = 500,
+    topologies: tuple[Topology, ...] = TOPOLOGIES,
+    dispatches: tuple[Dispatch, ...] = DISPATCHES,
+) -> dict[str, Any]:
     """One-way latency per message type, publisher process -> subscriber in this process.
 
-    Per topology (see :func:`hop_settings`): our runtime (codec, validation,
-    handler thread) for each message type, then plain zenoh-python with the
-    same session configuration, in the same run.
+    Per topology (see :func:`hop_settings`) and dispatch (see the module
+    docstring): our runtime (codec, validation, handler) for each message
+    type, then plain zenoh-python with the same session configuration, in the
+    same run. Returns ``{topology: {dispatch: {type: stats}, "raw_zenoh": stats}}``.
     """
     endpoint = free_loopback_endpoint()
     out: dict[str, Any] = {}
     with Router(BusSettings(mode="router", listen=[endpoint])):
         for topology in topologies:
-            res: dict[str, Any] = {}
+            res: dict[str, Any] = {d: {} for d in dispatches}
             with open_bus(hop_settings(topology, endpoint, "bench")) as bus:
                 for kind, model in MODELS.items():
-                    lat: list[float] = []
+                    for dispatch in dispatches:
+                        lat: list[float] = []
 
-                    def on_msg(m: Message, lat: list[float] = lat) -> None:
-                        lat.append((time.time() - m.wall_time) * 1e3)
+                        def on_msg(m: Message, lat: list[float] = lat) -> None:
+                            lat.append((time.time() - m.wall_time) * 1e3)
 
-                    sub = bus.subscribe(f"m3p2i/bench/{kind}", model, on_msg)
-                    _publisher(endpoint, topology, kind, count)
-                    sub.close()
-                    res[kind] = _pct(lat) if lat else {"n": 0}
+                        sub = bus.subscribe(
+                            f"m3p2i/bench/{kind}",
+                            model,
+                            on_msg,
+                            on_transport_thread=dispatch == "transport_thread",
+                        )
+                        _publisher(endpoint, topology, kind, count)
+                        sub.close()
+                        res[dispatch][kind] = _pct(lat) if lat else {"n": 0}
             res["raw_zenoh"] = _raw_hop(endpoint, topology, count)
             out[topology] = res
     return out
 
 
-def measure_stack(seed: int = 0, case: str = "middle-corner") -> dict[str, Any]:
-    """Hops and controller rate in one lock-step episode of the stack, and in-process."""
-    from ..scenarios.push_pull.cases import make_start
-    from ..scenarios.push_pull.scenario import PushPullScenario
-    from ..services.loop import run_push_pull
-    from ..services.plan_sources import AipSource
+def _stack_episode(seed: int, case: str) -> dict[str, Any]:
+    """One lock-step episode on a fresh stack: its hops, iteration times and rate."""
     from .stack_runner import StackRunner
 
     runner = StackRunner(0.15, 60.0)
@@ -251,44 +269,99 @@ def measure_stack(seed: int = 0, case: str = "middle-corner") -> dict[str, Any]:
         runner.prepare("aip")  # the AIP process starts before the episode is timed
         t0 = time.perf_counter()
         res = runner.run(case, "aip", seed, on_state=on_state, on_observation=on_obs)
-        stack_wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0
     finally:
         stop.set()
         poller.join(timeout=5)
         for s in subs:
             s.close()
         runner.close()
-    steps = res.time / 0.04
+    return {
+        "obs_hop": obs_hop,
+        "cmd_hop": cmd_hop,
+        "iters": iters,
+        "rate": (res.time / 0.04) / wall,
+        "success": res.success,
+        "sim_s": res.time,
+    }
+
+
+def _inprocess_episode(seed: int, case: str) -> dict[str, Any]:
+    """The same episode in one process: its rate and iteration time."""
+    from ..scenarios.push_pull.cases import make_start
+    from ..scenarios.push_pull.scenario import PushPullScenario
+    from ..services.loop import run_push_pull
+    from ..services.plan_sources import AipSource
+
     scenario = PushPullScenario()
     start = make_start(scenario.cfg.arena, case, seed)
     t0 = time.perf_counter()
     ref = run_push_pull(scenario, start, AipSource(start.goal), seed=seed, timeout=60.0)
-    inproc_wall = time.perf_counter() - t0
-    stack_rate = steps / stack_wall
-    inproc_rate = (ref.time / 0.04) / inproc_wall
-    iteration = float(np.median(iters)) if iters else float("nan")
-    cmd = _pct(cmd_hop)
+    wall = time.perf_counter() - t0
     return {
-        "state_to_observation": _pct(obs_hop),
+        "rate": (ref.time / 0.04) / wall,
+        "iteration_ms": ref.iteration_ms_median,
+        "success": ref.success,
+        "sim_s": round(ref.time, 4),
+    }
+
+
+def measure_stack(seed: int = 0, case: str = "middle-corner", repeats: int = 3) -> dict[str, Any]:
+    """Hops and controller rate of lock-step episodes in the stack, and in-process.
+
+    ``repeats`` pairs of one stack episode (on a fresh stack) and one
+    in-process episode, the order alternating from pair to pair.
+    """
+    stack: list[dict[str, Any]] = []
+    inproc: list[dict[str, Any]] = []
+    for i in range(repeats):
+        if i % 2 == 0:
+            stack.append(_stack_episode(seed, case))
+            inproc.append(_inprocess_episode(seed, case))
+        else:
+            inproc.append(_inprocess_episode(seed, case))
+            stack.append(_stack_episode(seed, case))
+    iters = [x for ep in stack for x in ep["iters"]]
+    iteration = float(np.median(iters)) if iters else float("nan")
+    cmd = _pct([x for ep in stack for x in ep["cmd_hop"]])
+    stack_rates = [ep["rate"] for ep in stack]
+    inproc_rates = [ep["rate"] for ep in inproc]
+    ratios = [a / b for a, b in zip(stack_rates, inproc_rates, strict=True)]
+    return {
+        "state_to_observation": _pct([x for ep in stack for x in ep["obs_hop"]]),
         "state_to_command": cmd,
         "controller_iteration_ms_median": round(iteration, 3),
-        "inprocess_iteration_ms_median": ref.iteration_ms_median,
+        "inprocess_iteration_ms_median": round(
+            float(np.median([ep["iteration_ms"] for ep in inproc])), 3
+        ),
         "state_to_command_overhead_p50_ms": round(cmd["p50_ms"] - iteration, 3),
-        "stack_steps_per_s": round(stack_rate, 2),
-        "inprocess_steps_per_s": round(inproc_rate, 2),
-        "rate_ratio": round(stack_rate / inproc_rate, 3),
+        "stack_steps_per_s": [round(r, 2) for r in stack_rates],
+        "inprocess_steps_per_s": [round(r, 2) for r in inproc_rates],
+        "rate_ratios": [round(r, 3) for r in ratios],
+        "rate_ratio": round(float(np.median(ratios)), 3),
         "episode": {
-            "stack_success": res.success,
-            "inprocess_success": ref.success,
-            "stack_sim_s": res.time,
-            "inprocess_sim_s": round(ref.time, 4),
+            "stack_success": [ep["success"] for ep in stack],
+            "inprocess_success": [ep["success"] for ep in inproc],
+            "stack_sim_s": [ep["sim_s"] for ep in stack],
+            "inprocess_sim_s": [ep["sim_s"] for ep in inproc],
         },
     }
 
 
-def run_transport(count: int = 500) -> dict[str, Any]:
-    """The benchmark's JSON document."""
-    return {"hops": measure_hops(count), "stack": measure_stack()}
+def run_transport(count: int = 500, repeats: int = 3) -> dict[str, Any]:
+    """The benchmark's JSON document (with the load averages: the machine may be shared)."""
+    load_before = os.getloadavg()
+    hops = measure_hops(count)
+    stack = measure_stack(repeats=repeats)
+    return {
+        "hops": hops,
+        "stack": stack,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "loadavg_1min_before": round(load_before[0], 2),
+            "loadavg_1min_after": round(os.getloadavg()[0], 2),
+        },
+    }
 
 
 if __name__ == "__main__":

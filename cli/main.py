@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
     tr = bsub.add_parser("transport", help="hop latencies and stack rate over Zenoh on loopback")
     tr.add_argument("--json", type=Path)
     tr.add_argument("--count", type=int, default=500, help="messages per type")
+    tr.add_argument(
+        "--repeats", type=int, default=3, help="stack / in-process episode pairs for the rate"
+    )
 
     po = bsub.add_parser("pool", help="rollout throughput through 1 and N worker processes")
     po.add_argument("--workers", type=int, default=2)
@@ -157,7 +160,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         if args.count < 10:
             raise UsageError("count", "must be >= 10")
-        return _emit(run_transport(args.count), args.json)
+        if args.repeats < 1:
+            raise UsageError("repeats", "must be >= 1")
+        return _emit(run_transport(args.count, args.repeats), args.json)
     from ..bench.speed import run_speed
 
     if args.iterations < 1:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from m3p2i_aip.bench.transport import MODELS, hop_settings, measure_hops
+from m3p2i_aip.bench.transport import DISPATCHES, MODELS, hop_settings, measure_hops
 from m3p2i_aip.cli.errors import UsageError
 from m3p2i_aip.cli.serve import _lower_priority
 from m3p2i_aip.cli.stack import LOCAL_PEER_LISTEN, OFF_PATH, OFF_PATH_NICE, child_command
@@ -12,9 +12,11 @@ from m3p2i_aip.cli.stack import LOCAL_PEER_LISTEN, OFF_PATH, OFF_PATH_NICE, chil
 def test_hops_smoke_peer_topology() -> None:
     out = measure_hops(count=20, topologies=("peer",))
     hops = out["peer"]
-    assert set(hops) == {*MODELS, "raw_zenoh"}
-    for kind, res in hops.items():
-        assert res["n"] >= 18, (kind, res)  # 100 Hz after a 1 s settle: (nearly) all arrive
+    assert set(hops) == {*DISPATCHES, "raw_zenoh"}
+    measured = [(f"{d}/{k}", r) for d in DISPATCHES for k, r in hops[d].items()]
+    assert {name for name, _ in measured} == {f"{d}/{k}" for d in DISPATCHES for k in MODELS}
+    for name, res in [*measured, ("raw_zenoh", hops["raw_zenoh"])]:
+        assert res["n"] >= 18, (name, res)  # 100 Hz after a 1 s settle: (nearly) all arrive
         assert 0 < res["p50_ms"] <= res["p99_ms"] < 1000
 
 
