@@ -33,17 +33,35 @@ class DecodeError(ValueError):
     """A payload could not be decoded into the requested message type."""
 
 
+def _fields(model: BaseModel) -> dict[str, Any]:
+    """The field values of ``model`` as ``model_dump(mode="python")`` orders them.
+
+    Without extra or computed fields (none of the messages has them) that is
+    the instance's ``__dict__``: msgpack then walks the values itself, and
+    :func:`_default` is asked only for arrays, numpy scalars and nested models.
+    """
+    if model.__pydantic_extra__ or type(model).__pydantic_computed_fields__:
+        return model.model_dump(mode="python")
+    return model.__dict__
+
+
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return array_to_wire(obj)
+    if isinstance(obj, BaseModel):
+        return _fields(obj)
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
 def encode(msg: BaseModel) -> bytes:
-    """Encode a message to msgpack bytes (arrays as typed binary maps)."""
-    return msgpack.packb(msg.model_dump(mode="python"), default=_default, use_bin_type=True)
+    """Encode a message to msgpack bytes (arrays as typed binary maps).
+
+    The bytes are those of ``msgpack.packb(msg.model_dump(mode="python"))``
+    with arrays as maps, without the serializer's pass over the model.
+    """
+    return msgpack.packb(_fields(msg), default=_default, use_bin_type=True)
 
 
 def decode(

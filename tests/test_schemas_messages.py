@@ -343,3 +343,22 @@ def test_finite_check_is_exact() -> None:
     inf32 = {"dtype": "float32", "shape": [2], "data": np.array([1, np.inf], "<f4").tobytes()}
     with pytest.raises(DecodeError, match="NaN or inf"):
         decode(msgpack.packb(wire | {"ctrl": inf32}), Command)
+
+
+def _dump_encode(msg: Message) -> bytes:
+    """The encoding by pydantic's serializer, which ``encode`` must reproduce byte for byte."""
+
+    def default(obj: object) -> object:
+        if isinstance(obj, np.ndarray):
+            return {"dtype": obj.dtype.name, "shape": list(obj.shape), "data": obj.tobytes()}
+        raise TypeError(type(obj).__name__)
+
+    return msgpack.packb(msg.model_dump(mode="python"), default=default, use_bin_type=True)
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_encode_matches_the_serializer(msg: Message) -> None:
+    assert encode(msg) == _dump_encode(msg)
+    copied = msg.model_copy(update={"seq": 99, "wall_time": 2.0e9})
+    assert encode(copied) == _dump_encode(copied)
+    assert decode(encode(copied), type(msg)).seq == 99
