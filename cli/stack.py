@@ -225,7 +225,7 @@ def _children(args: argparse.Namespace, view: EpisodeView) -> list[tuple[str, li
     sc = ["--scenario", args.scenario]
 
     def extra(service: str) -> list[str]:
-        return view.child_args(service, args.seed)
+        return view.child_args(service, args.seed, args.clock)
 
     bridge = [*sc, "--clock", args.clock, "--lockstep-wait", "0.5", *extra("bridge")]
     disturbance = [*sc] if args.scenario != "push-pull" else []

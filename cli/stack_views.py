@@ -62,7 +62,7 @@ class EpisodeView(Protocol):
     #: the observation factor and value that end the episode (success)
     done: tuple[str, int]
 
-    def child_args(self, service: str, seed: int) -> list[str]:
+    def child_args(self, service: str, seed: int, clock: str) -> list[str]:
         """Scenario options of ``m3p2i serve <service>`` beyond ``--scenario``."""
         ...
 
@@ -115,7 +115,7 @@ class PushPullView:
 
         self.cases: tuple[str, ...] = tuple(CASES)
 
-    def child_args(self, service: str, seed: int) -> list[str]:
+    def child_args(self, service: str, seed: int, clock: str) -> list[str]:
         return []
 
     def subscribe(self, bus: Any, rk: RobotKeys) -> list[Any]:
@@ -200,12 +200,16 @@ class PickPlaceView:
         self.control_period = PickPlaceConfig().control_period
         self.window = max(1, int(round(0.4 / self.control_period)))
 
-    def child_args(self, service: str, seed: int) -> list[str]:
+    def child_args(self, service: str, seed: int, clock: str) -> list[str]:
+        lockstep = clock == "lockstep"
         if service == "bridge":
             return ["--control-period", str(self.control_period)]
+        if service == "aip" and lockstep:
+            return ["--every-observation"]
         if service == "m3p2i":
-            # the sampler seed of `m3p2i run pick-place --seed N`
-            return ["--seed", str(seed)]
+            # the sampler seed of `m3p2i run pick-place --seed N`; in lock-step each
+            # command waits for the plan of its State's observation, as in-process
+            return ["--seed", str(seed), *(["--plan-sync"] if lockstep else [])]
         return []
 
     # -- inputs ---------------------------------------------------------------------

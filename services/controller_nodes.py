@@ -13,7 +13,7 @@ service id) and the parsed node options that :func:`add_arguments` added::
 Options of ``m3p2i``: ``--scenario``, ``--threads`` (local rollout threads,
 default all cores, 0 = remote only), ``--pool``, ``--remote/--no-remote``,
 ``--deadline`` (s, default 0.8 x control period), ``--pace realtime|lockstep``,
-``--idle-command none|zero``, ``--seed``.
+``--idle-command none|zero``, ``--seed``, ``--plan-sync`` (lockstep only).
 Options of ``worker``: ``--pool``, ``--worker-id`` (default the ``--id``),
 ``--threads`` (default 1), ``--max-samples``.
 
@@ -98,6 +98,14 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> argparse.Argume
             help="command sent without a plan (default none)",
         )
         group.add_argument("--seed", type=int, help="sampler seed (default 0)")
+        group.add_argument(
+            "--plan-sync",
+            dest="plan_sync",
+            action="store_true",
+            default=None,
+            help="lockstep: wait for the plan of each State's observation (needs an AIP "
+            "with --every-observation)",
+        )
     else:
         group.add_argument("--pool", help="pool name (default 'default')")
         group.add_argument("--worker-id", dest="worker_id", help="worker id (default the --id)")
@@ -129,6 +137,9 @@ def make_controller(bus: Bus, settings: BusSettings, args: argparse.Namespace) -
     pace = _arg(args, "pace", "realtime")
     idle = _arg(args, "idle_command", "none")
     seed = _check_int("--seed", _arg(args, "seed", 0), 0)
+    plan_sync = bool(_arg(args, "plan_sync", False))
+    if plan_sync and pace != "lockstep":
+        raise NodeOptionError(f"--plan-sync needs --pace lockstep, got --pace {pace}")
     try:
         options = ControllerOptions(
             scenario=scenario,
@@ -139,6 +150,7 @@ def make_controller(bus: Bus, settings: BusSettings, args: argparse.Namespace) -
             pace=pace,
             idle_command=idle,
             seed=seed,
+            plan_sync=plan_sync,
         )
     except ValidationError as exc:
         raise NodeOptionError(f"m3p2i options: {exc}") from None

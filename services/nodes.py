@@ -214,14 +214,24 @@ def make_observer(bus: Bus, settings: BusSettings, ns: argparse.Namespace) -> Ob
 
 
 # -- aip ------------------------------------------------------------------------------
-_AIP_FLAGS = {"scenario": "--scenario", "planner_period": "--planner-period"}
+_AIP_FLAGS = {
+    "scenario": "--scenario",
+    "planner_period": "--planner-period",
+    "every_observation": "--every-observation",
+}
 
 
 def add_aip_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``--scenario --planner-period``."""
+    """``--scenario --planner-period --every-observation``."""
     g = parser.add_argument_group("aip")
     g.add_argument("--scenario", default="push-pull", help="scenario (push-pull|pick-place)")
     g.add_argument("--planner-period", type=float, help="planner period in sim time, s (default 1)")
+    g.add_argument(
+        "--every-observation",
+        action="store_true",
+        default=None,
+        help="answer every observation with the current plan (for m3p2i --plan-sync)",
+    )
     return parser
 
 

@@ -6,7 +6,9 @@ Keys (robot namespace ``m3p2i/<robot>/``):
   whose actions need the goal (push-pull), :class:`State` on ``state``
   (latest only; only its ``extras["goal"]`` (2,) m is used);
 - publishes :class:`Plan` on ``plan`` every time the planner ran (1 Hz of sim
-  time, and at once when the observation changes; see :class:`PlannerClock`);
+  time, and at once when the observation changes; see :class:`PlannerClock`)
+  and, with ``every_observation``, the current plan again for every other
+  observation (for a lock-step controller that syncs on plans);
 - answers ``planner/state`` (:class:`InfoRequest` -> :class:`PlannerState`).
 
 The goal: the push-pull actions ``push(obj, goal)`` / ``pull(obj, goal)`` need
@@ -77,12 +79,16 @@ class AipConfig(BaseModel):
     Attributes:
         scenario: scenario name (a key of :data:`PLAN_INTERFACES`).
         planner_period: planner period in sim time, s (the paper: 1 Hz).
+        every_observation: also answer an observation on which the planner did
+            not run, with the current plan at the observation's sim time (a
+            lock-step controller with ``plan_sync`` waits for it).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     scenario: str = "push-pull"
     planner_period: float = Field(default=1.0, gt=0.0, le=3600.0)
+    every_observation: bool = False
 
 
 def push_pull_interface(goal: GoalFn) -> PlanInterface:
@@ -137,7 +143,8 @@ class AipNode(Service):
         owns_bus: close the bus on shutdown.
 
     Attributes:
-        planned: planner runs (= Plans published).
+        planned: planner runs (= Plans published, besides the repeats).
+        repeated: ``every_observation`` repeats of the current plan.
         last_plan: the latest Plan published (or None).
     """
 
@@ -179,6 +186,7 @@ class AipNode(Service):
         self._step_ms = 0.0
         self._plan_sim_time = 0.0
         self.planned = 0
+        self.repeated = 0
         self.last_plan: Plan | None = None
 
     def setup(self) -> None:
@@ -251,6 +259,19 @@ class AipNode(Service):
         t0 = time.perf_counter()
         plan = self.planner.step(obs.sim_time, obs.values)
         if plan is None:
+            last = self.last_plan
+            if self.config.every_observation and last is not None and last.episode == obs.episode:
+                assert self._pub is not None
+                self._pub.put(
+                    last.model_copy(
+                        update={
+                            "seq": self._pub.next_seq(),
+                            "sim_time": obs.sim_time,
+                            "wall_time": time.time(),
+                        }
+                    )
+                )
+                self.repeated += 1
             return
         alternatives = [_alternative(spec) for spec in self.planner.costs(plan)]
         self._step_ms = (time.perf_counter() - t0) * 1e3

@@ -13,6 +13,9 @@ command is published on ``m3p2i/<robot>/cmd`` as
 Pacing (``pace``):
   * ``lockstep``: one iteration per State, as fast as they come (the sim
     bridge waits for the command before it steps);
+    With ``plan_sync`` it first waits for the plan made from the State's own
+    observation (the AIP then answers every observation), which makes a
+    lock-step episode repeatable and its plan changes act at once;
   * ``realtime``: paced by state arrival, but at most one iteration per
     control period of wall time: a State arriving early waits for the period
     to end and the newest State at that moment is used.
@@ -47,7 +50,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ...scenarios.base import Array, CostSpec, EnvState
 from ...scenarios.registry import get_scenario
@@ -83,6 +86,11 @@ class ControllerOptions(BaseModel):
         pace: ``realtime`` or ``lockstep`` (see the module docstring).
         idle_command: ``none`` or ``zero``: what to send without a plan.
         seed: seed of the controller's sampler.
+        plan_sync: lockstep only: before an iteration on the State of sim time
+            ``t``, wait up to ``plan_sync_wait`` s of wall time for a plan of its
+            episode made at ``t`` or later (with an AIP that answers every
+            observation, ``AipConfig.every_observation``), so that a plan change
+            drives the command of the very State it was observed in, as in-process.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -95,6 +103,14 @@ class ControllerOptions(BaseModel):
     pace: Literal["realtime", "lockstep"] = "realtime"
     idle_command: Literal["none", "zero"] = "none"
     seed: int = Field(default=0, ge=0)
+    plan_sync: bool = False
+    plan_sync_wait: float = Field(default=0.5, gt=0, le=60)
+
+    @model_validator(mode="after")
+    def _check_sync(self) -> ControllerOptions:
+        if self.plan_sync and self.pace != "lockstep":
+            raise ValueError("plan_sync needs pace 'lockstep'")
+        return self
 
 
 def env_from_extras(extras: dict[str, Array], sim_time: float) -> EnvState:
@@ -178,6 +194,7 @@ class ControllerNode(Service):
         self.spec = scenario_spec(self.scenario)
         self.pool: WorkerPool | None = None
         self._lock = threading.Lock()
+        self._plan_came = threading.Condition(self._lock)
         self._wake = threading.Event()
         self._latest: State | None = None
         self._unanswered: State | None = None
@@ -194,6 +211,7 @@ class ControllerNode(Service):
         self.iterations = 0
         self.resets = 0
         self.skipped = 0
+        self.sync_timeouts = 0
 
     # -- lifecycle ------------------------------------------------------------------
     def setup(self) -> None:
@@ -229,6 +247,7 @@ class ControllerNode(Service):
             if self._plan is not None and plan.episode < self._plan.episode:
                 return
             self._plan = plan
+            self._plan_came.notify_all()
             held = self._unanswered
             if held is None or self._latest is not None or not _usable(plan, held):
                 return
@@ -260,11 +279,35 @@ class ControllerNode(Service):
             if state is None or self.stop_event.is_set():
                 continue
             self._next_due = time.monotonic() + self.control_period
+            if self.options.plan_sync:
+                self._await_plan(state)
             try:
                 self.iterate(state)
             except Exception:
                 self.skipped += 1
                 self.log.exception("iteration at sim time %.3f failed", state.sim_time)
+
+    def _await_plan(self, state: State) -> None:
+        """``plan_sync``: wait for a plan made at ``state``'s sim time (or a later episode)."""
+        deadline = time.monotonic() + self.options.plan_sync_wait
+        with self._plan_came:
+            while not self.stop_event.is_set():
+                p = self._plan
+                if p is not None and (
+                    p.episode > state.episode
+                    or (p.episode == state.episode and p.sim_time >= state.sim_time - 1e-6)
+                ):
+                    return
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self.sync_timeouts += 1
+                    if self.sync_timeouts in (1, 10, 100) or self.sync_timeouts % 1000 == 0:
+                        self.log.warning(
+                            "no plan for t=%.3f s within %.2f s: using the last (%d so far)",
+                            state.sim_time, self.options.plan_sync_wait, self.sync_timeouts,
+                        )  # fmt: skip
+                    return
+                self._plan_came.wait(min(remaining, 0.1))
 
     # -- one iteration ----------------------------------------------------------------
     def _skills(self, alternatives: list[PlanAlternative]) -> tuple[Any, dict[str, CostSpec]]:
