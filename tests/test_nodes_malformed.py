@@ -24,7 +24,7 @@ from m3p2i_aip.schemas import (
 from m3p2i_aip.schemas.version import SCHEMA_VERSION
 from m3p2i_aip.services.aip.node import AipNode
 from m3p2i_aip.services.bridge import BridgeConfig, BridgeNode, SimBridge
-from m3p2i_aip.services.disturbance import DisturbanceNode
+from m3p2i_aip.services.disturbance import DisturbanceNode, DisturbanceScript
 from m3p2i_aip.services.observer import ObserverNode
 from m3p2i_aip.services.runtime import Bus, MemoryNetwork, Service
 from m3p2i_aip.services.runtime.bus import RawReply
@@ -95,7 +95,16 @@ def test_nodes_reject_count_and_keep_working() -> None:
     )
     observer = ObserverNode(net.bus("obs"), robot="r1", health_period=0, owns_bus=True)
     aip = AipNode(net.bus("aip"), robot="r1", health_period=0, owns_bus=True)
-    dist = DisturbanceNode(net.bus("dist"), robot="r1", health_period=0, owns_bus=True)
+    # a script that reads both streams (an empty one subscribes neither); it never fires here
+    script = DisturbanceScript.model_validate(
+        {
+            "disturbances": [
+                {"at_time": 1e6, "kind": "stop_obstacle", "target": "dyn_obstacle"},
+                {"on_observation": {"goal": 99}, "kind": "steal", "target": "box"},
+            ]
+        }
+    )
+    dist = DisturbanceNode(net.bus("dist"), script, robot="r1", health_period=0, owns_bus=True)
     nodes: list[Service] = [bridge, observer, aip, dist]
     for node in nodes:
         node.start()

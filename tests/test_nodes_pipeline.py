@@ -227,3 +227,39 @@ def test_disturbance_node_injects_and_runs_its_script(rig: Rig, tmp_path: Path) 
     time.sleep(0.2)
     assert sum(d.kind == "steal" for d in sent) == 1
     assert bridge_node.disturbances >= 4
+
+
+AT_TIME = {"at_time": 5.0, "kind": "stop_obstacle", "target": "dyn_obstacle"}
+ON_OBS = {"on_observation": {"goal": 0}, "kind": "steal", "target": "box"}
+
+
+@pytest.mark.parametrize(
+    ("entries", "reads"),
+    [
+        ([], set()),
+        ([AT_TIME], {KEYS.state}),
+        ([ON_OBS], {KEYS.observation}),
+        ([ON_OBS | {"random_free_place": True}], {KEYS.state, KEYS.observation}),
+    ],
+)
+def test_disturbance_node_subscribes_what_its_script_reads(
+    entries: list[dict[str, object]], reads: set[str]
+) -> None:
+    net = MemoryNetwork()
+    script = DisturbanceScript.model_validate({"disturbances": entries})
+    dist = DisturbanceNode(net.bus("dist"), script, robot="r1", health_period=0, owns_bus=True)
+    dist.start()
+    test = net.bus("test")
+    try:
+        state = State(
+            robot="r1", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8)
+        )
+        test.publish(KEYS.state, state)
+        test.publish(KEYS.observation, Observation(robot="r1", episode=1, values={"goal": 1}))
+        assert wait_for(lambda: all(dist.bus.stats.get(k).received == 1 for k in reads))
+        time.sleep(0.1)
+        for key in {KEYS.state, KEYS.observation} - reads:
+            assert dist.bus.stats.get(key).received == 0, key
+    finally:
+        dist.shutdown()
+        test.close()

@@ -4,7 +4,9 @@ Keys (robot namespace ``m3p2i/<robot>/``):
 
 - subscribes :class:`State` on ``state`` (push-pull: latest only, sim time,
   robot and goal positions for the script; pick-place: every State, paired
-  with its Observation) and :class:`Observation` on ``observation``;
+  with its Observation) and :class:`Observation` on ``observation``; a
+  push-pull script subscribes only what its entries read (an empty one, for
+  injection only, neither);
 - publishes :class:`Disturbance` on ``disturbance``: push-pull, each script
   entry once per episode (see :mod:`.script`); pick-place, the reactive
   case's three cube moves (see :mod:`.pick_place`);
@@ -101,10 +103,14 @@ class DisturbanceNode(Service):
         self._pub = self.bus.publisher(self.keys.disturbance, Disturbance)
         # the pick-place hand pairs every Observation with its State: keep them all
         paired = isinstance(self.scheduler, CubeHandScheduler)
-        self.bus.subscribe(
-            self.keys.state, State, self._on_state, latest_only=not paired, queue_size=64
-        )
-        self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
+        # only what the scheduler reads: every State received costs about 0.35 ms of
+        # CPU, on the cores the controller needs (an empty script reads neither)
+        if getattr(self.scheduler, "needs_state", True):
+            self.bus.subscribe(
+                self.keys.state, State, self._on_state, latest_only=not paired, queue_size=64
+            )
+        if getattr(self.scheduler, "needs_observation", True):
+            self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
         self.bus.queryable(self.keys.disturbance_inject, Disturbance, Ack, self._on_inject)
 
     def _send(self, disturbance: Disturbance, origin: str) -> None:

@@ -215,6 +215,16 @@ class DisturbanceScheduler:
         self.fired: set[int] = set()
         self.last_state: State | None = None
 
+    @property
+    def needs_state(self) -> bool:
+        """Whether an entry reads States: an ``at_time`` trigger or a random free place."""
+        return any(e.at_time is not None or e.random_free_place for e in self.script.disturbances)
+
+    @property
+    def needs_observation(self) -> bool:
+        """Whether an entry fires ``on_observation``."""
+        return any(e.on_observation is not None for e in self.script.disturbances)
+
     def _enter(self, episode: int) -> None:
         if episode != self.episode:
             self.episode = episode
