@@ -92,8 +92,15 @@ def run_table2(
     timeout: float = 20.0,
     nthread: int | None = None,
     stick: bool = False,
+    first_seed: int = 0,
 ) -> list[dict[str, Any]]:
-    """Run the table and write ``out/results.json``, ``out/trials.json``, ``out/results.md``."""
+    """Run the table and write ``out/results.json``, ``out/trials.json``, ``out/results.md``.
+
+    Trials use seeds ``first_seed .. first_seed + trials - 1`` (to shard a long
+    table across machines or re-run a range).
+    """
+    if first_seed < 0:
+        raise ValueError("first_seed must be >= 0")
     for c in cases:
         if c not in CASES:
             raise ValueError(f"unknown pick-place case {c!r}; known: {', '.join(CASES)}")
@@ -107,7 +114,7 @@ def run_table2(
     ) as backend:
         for case in cases:
             results: list[PickPlaceResult] = []
-            for i in range(trials):
+            for i in range(first_seed, first_seed + trials):
                 start = scenario.start(case, i, stick_moving=stick)
                 t0 = time.perf_counter()
                 r = run_pick_place(

@@ -50,6 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     t2.add_argument("--timeout", type=float, default=20.0)
     t2.add_argument("--threads", type=int, default=None)
     t2.add_argument("--stick", action="store_true", help="sweep the stick across the table")
+    t2.add_argument("--first-seed", type=int, default=0, help="seed of the first trial")
     sp = bsub.add_parser("speed", help="controller rate against the physical limit")
     sp.add_argument("--scenario", default="push-pull", help="push-pull|pick-place")
     sp.add_argument("--json", type=Path)
@@ -133,6 +134,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         if args.trials < 1:
             raise UsageError("trials", "must be >= 1")
+        if args.first_seed < 0:
+            raise UsageError("first-seed", "must be >= 0")
         cases2 = tuple(c for c in args.cases.split(",") if c)
         for c in cases2:
             if c not in PP_CASES:
@@ -144,6 +147,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             timeout=args.timeout,
             nthread=args.threads,
             stick=args.stick,
+            first_seed=args.first_seed,
         )
         print((args.out / "results.md").read_text())
         return 0
