@@ -1,0 +1,427 @@
+"""Pick-place over the stack: the sim bridge, the state observer, the reactive hand on the
+bus, a reactive episode over MemoryBus, and `m3p2i up pick-place` over Zenoh against the
+in-process episode."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import mujoco
+import numpy as np
+import pytest
+from m3p2i_aip.bench.netutil import free_loopback_endpoint
+from m3p2i_aip.scenarios.pick_place.scenario import PickPlaceScenario, PickPlaceWorld
+from m3p2i_aip.scenarios.pick_place.scene import CUBE_A, CUBE_B
+from m3p2i_aip.schemas import (
+    Disturbance,
+    Observation,
+    ResetReply,
+    ResetRequest,
+    RobotKeys,
+    State,
+)
+from m3p2i_aip.services import controller_nodes, nodes
+from m3p2i_aip.services.aip.node import AipConfig, AipNode
+from m3p2i_aip.services.bridge import BridgeConfig, BridgeError, BridgeNode, PickPlaceSimBridge
+from m3p2i_aip.services.bridge.sim_pick_place import QPOS_CUBE_A, QPOS_CUBE_B, SENSOR_EXTRAS
+from m3p2i_aip.services.disturbance import DisturbanceConfig, DisturbanceNode
+from m3p2i_aip.services.disturbance.pick_place import CubeHandScheduler, HandInputError
+from m3p2i_aip.services.loop_pick_place import Disturber, PickPlaceResult, run_pick_place
+from m3p2i_aip.services.m3p2i.node import ControllerNode, ControllerOptions
+from m3p2i_aip.services.observer import ObserverConfig, ObserverNode, StateObservationError
+from m3p2i_aip.services.observer.pick_place import PickPlaceStateObserver
+from m3p2i_aip.services.plan_sources_pick_place import PickPlaceAipSource
+from m3p2i_aip.services.runtime import BusSettings, MemoryNetwork, Service, add_bus_arguments
+
+from tests.support import wait_for, watchdog
+
+_watchdog = watchdog(240.0)
+
+KEYS = RobotKeys("r1")
+OPEN = {"reach": 1, "hold": 1, "preplace": 1, "placed": 1}
+
+
+@pytest.fixture(scope="module")
+def scenario() -> PickPlaceScenario:
+    return PickPlaceScenario()
+
+
+@pytest.fixture(scope="module")
+def inproc_vanilla(scenario: PickPlaceScenario) -> PickPlaceResult:
+    """The in-process episode `m3p2i run pick-place --case vanilla --seed 2` runs."""
+    start = scenario.start("vanilla", 2)
+    return run_pick_place(scenario, start, PickPlaceAipSource(), seed=2)
+
+
+def reset(bridge: PickPlaceSimBridge, case: str = "vanilla", seed: int = 2, **kw: object) -> int:
+    return bridge.reset(ResetRequest(scenario="pick-place", case=case, seed=seed, **kw))
+
+
+def to_state(bridge: PickPlaceSimBridge) -> State:
+    qpos, qvel, extras, sim_time = bridge.read_state()
+    return State(
+        robot="r1", scenario="pick-place", episode=bridge.episode, sim_time=sim_time,
+        qpos=qpos, qvel=qvel, extras=extras,
+    )  # fmt: skip
+
+
+def set_fingers(world: PickPlaceWorld, q: float) -> None:
+    for name in ("finger_joint_left", "finger_joint_right"):
+        world.data.qpos[world.model.joint(name).qposadr[0]] = q
+    mujoco.mj_forward(world.model, world.data)
+
+
+# -- bridge -----------------------------------------------------------------------------
+def test_bridge_reset_state_and_commands(scenario: PickPlaceScenario) -> None:
+    bridge = PickPlaceSimBridge()
+    with pytest.raises(BridgeError) as err:
+        bridge.read_state()
+    assert err.value.field == "episode"
+    assert reset(bridge) == 1
+    qpos, qvel, extras, t = bridge.read_state()
+    assert qpos.shape == (23,) and qvel.shape == (21,) and t == 0.0
+    start = scenario.start("vanilla", 2)
+    np.testing.assert_array_equal(qpos[QPOS_CUBE_A], start.cube_a)
+    np.testing.assert_array_equal(qpos[QPOS_CUBE_B], start.cube_b)
+    assert set(SENSOR_EXTRAS) | {"stick_pos", "stick_vel", "place_error"} <= set(extras)
+    np.testing.assert_allclose(extras["cube_a_pos"], start.cube_a[:3], atol=1e-9)
+    assert extras["reactive"][0] == 0.0 and extras["episode_seed"][0] == 2.0
+    assert extras["cube_moves"][0] == 0.0 and extras["stick_hits"][0] == 0.0
+    for bad in (np.zeros(7), np.full(9, np.nan)):
+        with pytest.raises(BridgeError) as err:
+            bridge.apply_command(bad)
+        assert err.value.field == "ctrl"
+    bridge.apply_command(np.r_[np.full(7, 0.3), 1.5, 1.5])
+    bridge.advance(0.04)
+    q1, _, _, t1 = bridge.read_state()
+    assert t1 == pytest.approx(0.04) and q1[0] > qpos[0] + 0.005, "joint 1 turned"
+    bridge.hold()
+    bridge.advance(0.2)
+    q2 = bridge.read_state()[0]
+    bridge.advance(0.04)
+    assert np.abs(bridge.read_state()[0][:7] - q2[:7]).max() < 2e-3, "held still"
+    assert reset(bridge, "reactive", 7) == 2
+    extras = bridge.read_state()[2]
+    assert extras["reactive"][0] == 1.0 and extras["episode_seed"][0] == 7.0
+    assert bridge.read_state()[3] == 0.0
+
+
+def test_bridge_refuses_bad_resets_and_keeps_the_episode() -> None:
+    bridge = PickPlaceSimBridge()
+    reset(bridge)
+    world = bridge.world
+    cases = [
+        (ResetRequest(scenario="push-pull", case="vanilla"), "scenario"),
+        (ResetRequest(scenario="pick-place", case="kitchen"), "case"),
+        (ResetRequest(scenario="pick-place", case="vanilla", box_pose=np.zeros(3)), "box_pose"),
+        (ResetRequest(scenario="pick-place", case="vanilla", goal_pose=np.zeros(3)), "goal_pose"),
+    ]
+    for request, field in cases:
+        for call in (bridge.check_reset, bridge.reset):
+            with pytest.raises(BridgeError) as err:
+                call(request)
+            assert err.value.field == field, (request, err.value)
+    assert "vanilla" in str(pytest.raises(BridgeError, bridge.reset, cases[1][0]).value)
+    assert bridge.world is world and bridge.episode == 1
+
+
+def test_bridge_moves_cubes_and_refuses_bad_disturbances() -> None:
+    bridge = PickPlaceSimBridge()
+    reset(bridge)
+    assert bridge.world is not None
+    yaw = 0.3
+    pose = np.array([0.05, -0.15, 1.025, np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    bridge.apply_disturbance(Disturbance(robot="r1", kind="move_object", target=CUBE_A, pose=pose))
+    np.testing.assert_allclose(bridge.world.cube_pose(CUBE_A), pose, atol=1e-12)
+    b_quat = bridge.world.cube_pose(CUBE_B)[3:]
+    bridge.apply_disturbance(
+        Disturbance(robot="r1", kind="steal", target=CUBE_B, pose=np.array([-0.1, 0.3, 1.1]))
+    )
+    np.testing.assert_allclose(bridge.world.cube_pose(CUBE_B)[:3], [-0.1, 0.3, 1.1])
+    np.testing.assert_allclose(bridge.world.cube_pose(CUBE_B)[3:], b_quat, atol=1e-9)
+    assert bridge.read_state()[2]["cube_moves"][0] == 2.0
+    bad = [
+        (Disturbance(robot="r1", kind="stop_obstacle", target="stick"), "kind"),
+        (Disturbance(robot="r1", kind="move_object", target="box", pose=pose), "target"),
+        (Disturbance(robot="r1", kind="steal", target=CUBE_A), "pose"),
+        (
+            Disturbance(
+                robot="r1", kind="move_object", target=CUBE_A, pose=np.array([0.9, 0, 1.1])
+            ),
+            "pose",
+        ),
+        (
+            Disturbance(
+                robot="r1", kind="move_object", target=CUBE_A, pose=np.array([0.0, 0, 0.5])
+            ),
+            "pose",
+        ),
+        (
+            Disturbance(
+                robot="r1", kind="move_object", target=CUBE_A, pose=np.array([-0.1, 0.3, 1.1])
+            ),
+            "pose",
+        ),
+    ]
+    before = bridge.world.cube_pose(CUBE_A)
+    for disturbance, field in bad:
+        with pytest.raises(BridgeError) as err:
+            bridge.apply_disturbance(disturbance)
+        assert err.value.field == field, (disturbance, err.value)
+    np.testing.assert_array_equal(bridge.world.cube_pose(CUBE_A), before)
+    assert "overlap" in str(err.value)
+
+
+# -- observer ---------------------------------------------------------------------------
+def test_observer_matches_the_in_process_observe(scenario: PickPlaceScenario) -> None:
+    bridge = PickPlaceSimBridge()
+    reset(bridge)
+    world = bridge.world
+    assert world is not None
+    observer = PickPlaceStateObserver(ObserverConfig(scenario="pick-place"))
+    edge = scenario.cfg.scene.cube_edge
+    seen: list[dict[str, int]] = []
+
+    def check() -> None:
+        got = observer(to_state(bridge))
+        assert got == scenario.observe(world)
+        seen.append(got)
+
+    check()  # the start
+    ee = world.ee_pos()
+    world.place_cube(CUBE_A, (float(ee[0]), float(ee[1])), float(ee[2]))
+    check()  # the grasp point at cube A, fingers open: reached
+    set_fingers(world, edge / 2)
+    check()  # the fingers on the cube: held
+    set_fingers(world, 0.04)
+    b = world.cube_pose(CUBE_B)
+    b_yaw = 2 * np.arctan2(b[6], b[3])
+    world.place_cube(CUBE_A, (float(b[0]), float(b[1])), float(b[2]) + edge, float(b_yaw))
+    check()  # on top of B, gripper open: placed
+    h = scenario.cfg.observer.preplace_height
+    world.place_cube(CUBE_A, (float(b[0]), float(b[1])), float(b[2]) + h, float(b_yaw))
+    check()  # above B
+    for factor in ("reach", "hold", "preplace", "placed"):
+        assert any(o[factor] == 0 for o in seen), (factor, seen)
+    assert seen[0] == OPEN
+
+    state = to_state(bridge)
+    broken = [
+        ({k: v for k, v in state.extras.items() if k != "cube_b_quat"}, "cube_b_quat"),
+        ({**state.extras, "ee_pos": np.zeros(2)}, "ee_pos"),
+        ({**state.extras, "fingertip_left_pos": np.full(3, np.nan)}, "fingertip_left_pos"),
+        ({**state.extras, "cube_a_quat": np.zeros(4)}, "cube_a_quat"),
+    ]
+    for extras, name in broken:
+        with pytest.raises(StateObservationError, match=name):
+            observer(state.model_copy(update={"extras": extras}))
+
+
+# -- the reactive hand on the bus -------------------------------------------------------
+def test_cube_hand_scheduler_pairs_decides_as_in_process_and_waits(
+    scenario: PickPlaceScenario,
+) -> None:
+    bridge = PickPlaceSimBridge()
+    reset(bridge, "reactive", 2)
+    world = bridge.world
+    assert world is not None
+    sched = CubeHandScheduler("r1")
+    state = to_state(bridge)
+    obs = Observation(robot="r1", episode=1, sim_time=0.0, values=scenario.observe(world))
+    assert sched.on_observation(obs) == []  # waits for its State
+    assert sched.on_state(state) == []  # paired: the gripper is far from cube A
+    assert sched.hand is not None and sched.hand.stage == 0
+    # the in-process Disturber on a twin world, from the same seed and the same first reading
+    twin = scenario.world(world.start)
+    disturber = Disturber(DisturbanceConfig(), 2, scenario.cfg.scene)
+    assert disturber(twin, scenario.observe(twin)) is None
+    # cube A just under the grasp point (as if reached) in both worlds
+    ee = world.ee_pos()
+    for w in (world, twin):
+        w.place_cube(CUBE_A, (float(ee[0]), float(ee[1])), float(ee[2]) - 0.03)
+    sent = sched.on_state(to_state(bridge)) + sched.on_observation(
+        Observation(robot="r1", episode=1, sim_time=0.0, values=OPEN)
+    )
+    assert len(sent) == 1
+    move = sent[0]
+    assert (move.kind, move.target) == ("move_object", CUBE_A)
+    assert disturber(twin, OPEN) == "move_a_reaching"
+    assert move.pose is not None
+    np.testing.assert_allclose(move.pose, twin.cube_pose(CUBE_A), atol=1e-12)
+    # until a State shows the move applied the hand decides nothing more
+    stale = to_state(bridge).model_copy(update={"sim_time": 0.04})
+    assert sched.on_state(stale) == []
+    assert (
+        sched.on_observation(Observation(robot="r1", episode=1, sim_time=0.04, values=OPEN)) == []
+    )
+    assert sched._wait_moves == 1.0  # noqa: SLF001
+    bridge.apply_disturbance(move)
+    applied = to_state(bridge).model_copy(update={"sim_time": 0.08})
+    sched.on_state(applied)
+    sched.on_observation(Observation(robot="r1", episode=1, sim_time=0.08, values=OPEN))
+    assert sched._wait_moves is None  # noqa: SLF001
+    # bad input is refused by name; a vanilla episode gets no hand
+    with pytest.raises(HandInputError, match="hold"):
+        sched.on_observation(Observation(robot="r1", episode=1, values={"goal": 1}))
+    unflagged = {k: v for k, v in applied.extras.items() if k != "reactive"}
+    with pytest.raises(HandInputError, match="reactive"):
+        CubeHandScheduler("r1").on_state(applied.model_copy(update={"extras": unflagged}))
+    reset(bridge, "vanilla", 2)
+    calm = CubeHandScheduler("r1")
+    calm.on_state(to_state(bridge))
+    assert calm.hand is None
+
+
+def _ns(builder, argv: list[str]) -> argparse.Namespace:  # type: ignore[no-untyped-def]
+    p = argparse.ArgumentParser()
+    add_bus_arguments(p)
+    builder(p)
+    return p.parse_args(argv)
+
+
+def test_options_name_the_bad_field(tmp_path) -> None:
+    script = tmp_path / "s.json"
+    script.write_text(json.dumps({"disturbances": []}))
+    bad = [
+        ("observer", ["--scenario", "pick-place", "--delta", "0.1"], "--delta"),
+        ("disturbance", ["--scenario", "pick-place", "--script", str(script)], "--script"),
+        ("disturbance", ["--scenario", "kitchen"], "--scenario"),
+        ("bridge", ["--scenario", "pick-place", "--autostart", "kitchen,1"], "--autostart: case"),
+    ]
+    for name, argv, prefix in bad:
+        ns = _ns(nodes.NODE_ARGUMENTS[name], argv)
+        with pytest.raises(nodes.NodeOptionError) as err:
+            nodes.validate_node_args(name, ns)
+        assert str(err.value).startswith(prefix), err.value
+    ok = _ns(nodes.NODE_ARGUMENTS["bridge"], ["--scenario", "pick-place", "--autostart", "shelf,1"])
+    assert nodes.validate_node_args("bridge", ok) is not None
+    ns = _ns(
+        lambda p: controller_nodes.add_arguments("m3p2i", p),
+        ["--scenario", "pick-place", "--plan-sync"],
+    )
+    with pytest.raises(controller_nodes.NodeOptionError, match="--plan-sync"):
+        controller_nodes.NODE_FACTORIES["m3p2i"](MemoryNetwork().bus("x"), BusSettings(), ns)
+    with pytest.raises(ValueError, match="plan_sync"):
+        ControllerOptions(plan_sync=True, pace="realtime")
+
+
+# -- episodes ---------------------------------------------------------------------------
+class Stack:
+    """The five pick-place services on one memory network (lock-step, plans synced)."""
+
+    def __init__(self, seed: int) -> None:
+        self.net = MemoryNetwork()
+        self.bridge = PickPlaceSimBridge()
+        self.bridge_node = BridgeNode(
+            self.net.bus("bridge"), self.bridge,
+            BridgeConfig(clock="lockstep", lockstep_wait=0.5), robot="r1", health_period=0,
+            owns_bus=True,
+        )  # fmt: skip
+        self.disturbance = DisturbanceNode(
+            self.net.bus("dist"), scenario="pick-place", robot="r1", health_period=0,
+            owns_bus=True,
+        )  # fmt: skip
+        options = ControllerOptions(
+            scenario="pick-place", pace="lockstep", remote=False, seed=seed, plan_sync=True
+        )
+        self.nodes: list[Service] = [
+            self.bridge_node,
+            ObserverNode(
+                self.net.bus("obs"), ObserverConfig(scenario="pick-place"), robot="r1",
+                health_period=0, owns_bus=True,
+            ),
+            AipNode(
+                self.net.bus("aip"), AipConfig(scenario="pick-place", every_observation=True),
+                robot="r1", health_period=0, owns_bus=True,
+            ),
+            self.disturbance,
+            ControllerNode(
+                self.net.bus("ctrl"), robot="r1", options=options, health_period=0,
+                owns_bus=True,
+            ),
+        ]  # fmt: skip
+        self.test = self.net.bus("test")
+        self.sent: list[Disturbance] = []
+        self.states: list[State] = []
+        self.test.subscribe(KEYS.disturbance, Disturbance, self.sent.append, queue_size=64)
+        self.test.subscribe(KEYS.state, State, self.states.append, latest_only=True)
+        for node in self.nodes:
+            node.start()
+
+    def close(self) -> None:
+        for node in reversed(self.nodes):
+            node.shutdown()
+        self.test.close()
+
+
+@pytest.fixture
+def stack() -> Iterator[Stack]:
+    s = Stack(seed=5)
+    yield s
+    s.close()
+
+
+def test_reactive_hand_over_the_memory_bus(stack: Stack, scenario: PickPlaceScenario) -> None:
+    """Seed 5 over the bus: the three cube moves are sent in order and applied; the first is
+    the in-process loop's (until then the lock-step episodes are the same)."""
+    reply = stack.test.get_one(
+        KEYS.bridge_reset, ResetRequest(scenario="pick-place", case="reactive", seed=5), ResetReply
+    )
+    assert reply.ok
+    assert wait_for(
+        lambda: (
+            stack.bridge_node.disturbances >= 3
+            or (bool(stack.states) and stack.states[-1].sim_time > 8.0)
+        ),
+        timeout=150.0,
+    )
+    assert [(d.kind, d.target) for d in stack.sent] == [
+        ("move_object", CUBE_A),
+        ("steal", CUBE_A),
+        ("move_object", CUBE_B),
+    ]
+    assert stack.bridge.moves == 3 and stack.bridge_node.disturbances == 3
+    stats = stack.disturbance.bus.stats.snapshot()
+    assert sum(st.rejected + st.handler_errors for st in stats.values()) == 0, stats
+    inproc = run_pick_place(
+        scenario, scenario.start("reactive", 5), PickPlaceAipSource(), seed=5,
+        timeout=stack.sent[0].sim_time + 0.1,
+    )  # fmt: skip
+    first = inproc.disturbances[0]
+    assert first["name"] == "move_a_reaching"
+    assert stack.sent[0].sim_time == pytest.approx(first["time"], abs=1e-6)
+    assert stack.sent[0].pose is not None
+    np.testing.assert_allclose(stack.sent[0].pose[:3], first["to"], atol=1e-4)
+
+
+def test_up_pick_place_over_zenoh_repeats_the_in_process_episode(
+    tmp_path, inproc_vanilla: PickPlaceResult
+) -> None:
+    endpoint = free_loopback_endpoint()
+    out_json = tmp_path / "up.json"
+    cmd = [sys.executable, "-m", "m3p2i_aip.cli.main", "up", "pick-place", "--case", "vanilla",
+           "--seed", "2", "--until-done", "--quiet", "--listen", endpoint, "--json", str(out_json)]  # fmt: skip
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-4000:]
+    assert "result: SUCCESS" in out and "grasp=" in out
+    doc = json.loads(out_json.read_text())
+    ref = inproc_vanilla.to_json()
+    assert inproc_vanilla.success and doc["success"]
+    assert doc["scenario"] == "pick-place" and doc["case"] == "vanilla"
+    # lock-step with plans synced: the same episode as in-process
+    assert doc["time"] == pytest.approx(ref["time"], abs=1e-6)
+    assert doc["pos_error_at_success"] == pytest.approx(ref["pos_error_at_success"], abs=1e-5)
+    assert doc["grasp"] == ref["grasp"] and doc["grasp_tilt"] == ref["grasp_tilt"]
+    assert doc["collisions"] == ref["collisions"] == 0
+    assert [(p["time"], [a["action"] for a in p["alternatives"]]) for p in doc["plans"]][
+        : len(ref["plans"])
+    ] == [(p["time"], [a["action"] for a in p["alternatives"]]) for p in ref["plans"]]
+    assert doc["config"]["transport"] == "zenoh" and doc["disturbances"] == []
+    assert time.monotonic() - t0 < 200
