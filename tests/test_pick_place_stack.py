@@ -18,6 +18,8 @@ from m3p2i_aip.bench.netutil import free_loopback_endpoint
 from m3p2i_aip.scenarios.pick_place.scenario import PickPlaceScenario, PickPlaceWorld
 from m3p2i_aip.scenarios.pick_place.scene import CUBE_A, CUBE_B
 from m3p2i_aip.schemas import (
+    Ack,
+    Command,
     Disturbance,
     Observation,
     ResetReply,
@@ -308,6 +310,58 @@ def test_options_name_the_bad_field(tmp_path) -> None:
         controller_nodes.NODE_FACTORIES["m3p2i"](MemoryNetwork().bus("x"), BusSettings(), ns)
     with pytest.raises(ValueError, match="plan_sync"):
         ControllerOptions(plan_sync=True, pace="realtime")
+
+
+def test_nodes_reject_and_count_malformed_pick_place_messages() -> None:
+    net = MemoryNetwork()
+    bridge = PickPlaceSimBridge()
+    services: list[Service] = [
+        BridgeNode(net.bus("bridge"), bridge, BridgeConfig(clock="lockstep"), robot="r1",
+                   health_period=0, owns_bus=True),
+        ObserverNode(net.bus("obs"), ObserverConfig(scenario="pick-place"), robot="r1",
+                     health_period=0, owns_bus=True),
+        DisturbanceNode(net.bus("dist"), scenario="pick-place", robot="r1", health_period=0,
+                        owns_bus=True),
+    ]  # fmt: skip
+    test = net.bus("test")
+    try:
+        for node in services:
+            node.start()
+        assert test.get_one(
+            KEYS.bridge_reset, ResetRequest(scenario="pick-place", case="vanilla"), ResetReply
+        ).ok
+        test.publish(KEYS.cmd, Command(robot="r1", episode=1, ctrl=np.zeros(3), for_sim_time=0))
+        test.publish(KEYS.state, State(robot="r1", scenario="pick-place", episode=1,
+                                       qpos=np.zeros(9), qvel=np.zeros(8)))  # fmt: skip
+        test.publish(KEYS.observation, Observation(robot="r1", episode=1, values={"goal": 1}))
+        test.publish(KEYS.disturbance, Disturbance(robot="r1", kind="steal", target="box"))
+        ack = test.get_one(
+            KEYS.disturbance_inject, Disturbance(robot="r1", kind="steal", target="box"), Ack
+        )
+        assert not ack.ok and ack.error.startswith("target:"), ack
+        ack = test.get_one(
+            KEYS.disturbance_inject, Disturbance(robot="r1", kind="steal", target=CUBE_A), Ack
+        )
+        assert not ack.ok and ack.error.startswith("pose:"), ack
+
+        def rejected(node: Service, key: str) -> int:
+            return node.bus.stats.get(key).rejected
+
+        b, o, d = services
+        assert wait_for(
+            lambda: (
+                rejected(b, KEYS.cmd) >= 1
+                and rejected(b, KEYS.disturbance) >= 1
+                and rejected(o, KEYS.state) >= 1
+                and rejected(d, KEYS.state) >= 1
+                and rejected(d, KEYS.observation) >= 1
+            )
+        ), {n.name: n.bus.stats.snapshot() for n in services}
+        assert bridge.moves == 0
+    finally:
+        for node in reversed(services):
+            node.shutdown()
+        test.close()
 
 
 # -- episodes ---------------------------------------------------------------------------
