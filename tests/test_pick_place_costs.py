@@ -64,7 +64,8 @@ def traj(*states: dict[str, np.ndarray]) -> Trajectory:
             sensor[k, :, LAYOUT.slices[n]] = v
     z = np.zeros((K, T, 1))
     q = np.broadcast_to(np.asarray(HOME_Q), (K, T, len(HOME_Q)))  # clear of every limit
-    return Trajectory(qpos=q, qvel=z, ctrl=z, sensor=sensor, layout=LAYOUT, dt=0.01)
+    v = np.zeros((K, T, len(HOME_Q)))  # at rest: no joint-speed cost
+    return Trajectory(qpos=q, qvel=v, ctrl=z, sensor=sensor, layout=LAYOUT, dt=0.01)
 
 
 def no_collision(action: str, **params: object) -> costs.CostFn:
@@ -182,6 +183,20 @@ def test_joint_limit_margin() -> None:
     assert m[2] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="arm needs 7"):
         costs.joint_limit_margin(np.zeros((1, 1, 3)), w)
+
+
+def test_joint_speed_cost() -> None:
+    w = costs.CostWeights()
+    v = np.zeros((2, 1, 9))
+    v[1, 0, 2] = 1.0  # joint 3 at 1 rad/s
+    v[1, 0, 8] = 5.0  # a finger: not an arm joint
+    assert costs.joint_speed_squared(v, w)[:, 0] == pytest.approx([0.0, 1.0])
+    t = traj(state(), state())
+    t.qvel[1, :, 2] = 1.0
+    c = costs.collision_cost(t, EnvState(), costs.CostWeights(stick=0.0, table=0.0))
+    assert c[:, 0] == pytest.approx([0.0, w.joint_speed])
+    with pytest.raises(ValueError, match="arm needs 7"):
+        costs.joint_speed_squared(np.zeros((1, 1, 3)), w)
 
 
 def test_table_term_grows_near_the_table() -> None:

@@ -41,6 +41,10 @@ reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
   The paper's costs leave the arm's null space free; the sampled joint
   velocities then drift there until the elbow (joint 4) and wrist (joint 6)
   rest on their limits, where carrying the cube to B stalls for seconds.
+  And (ours) a joint-speed cost w_qdot sum_j qdot_j^2 over the arm joints,
+  the control cost MPPI usually carries: the sampled velocities otherwise
+  also drift through the null space, and while cube A hovered over B the
+  arm wound joint 5 from 0 to 2.6 rad and stalled there for seconds.
 
 Units: metres, radians; costs are unitless.
 """
@@ -93,7 +97,7 @@ class CostWeights(BaseModel):
     reach_offset: float = Field(default=-0.005, description="reach target above cube A, m")
     reach_slow: float = Field(default=1.0, ge=0, description="weight of ee speed near the cube")
     reach_hover: float = Field(default=5.0, ge=0, description="weight of the top approach")
-    reach_hover_height: float = Field(default=0.04, ge=0, description="m above the target")
+    reach_hover_height: float = Field(default=0.06, ge=0, description="m above the target")
     reach_near: float = Field(default=0.03, gt=0, description="xy distance to descend, m")
     reach_slow_scale: float = Field(default=0.05, gt=0, description="m")
     gripper: float = Field(default=10.0, ge=0)
@@ -124,6 +128,7 @@ class CostWeights(BaseModel):
     limits: float = Field(default=2.0, ge=0, description="weight of the joint-limit margin")
     limit_margin: float = Field(default=0.3, gt=0, description="rad")
     joint_limits: tuple[tuple[float, float], ...] = JOINT_LIMITS
+    joint_speed: float = Field(default=0.06, ge=0, description="weight of sum qdot^2, s^2/rad^2")
 
     @classmethod
     def for_scene(cls, scene: SceneConfig, **overrides: Any) -> CostWeights:
@@ -253,7 +258,18 @@ def collision_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
         cost += w.table * np.exp(-h / w.table_scale).sum(axis=-1)
     if w.limits > 0:
         cost += w.limits * joint_limit_margin(traj.qpos, w)
+    if w.joint_speed > 0:
+        cost += w.joint_speed * joint_speed_squared(traj.qvel, w)
     return cost
+
+
+def joint_speed_squared(qvel: Array, w: CostWeights) -> Array:
+    """sum_j qdot_j^2 over the arm joints, (K, T) in rad^2/s^2 from qvel (K, T, nv) whose
+    first len(joint_limits) entries are the arm's."""
+    n = len(w.joint_limits)
+    if qvel.shape[-1] < n:
+        raise ValueError(f"qvel has {qvel.shape[-1]} entries, the arm needs {n}")
+    return np.asarray((qvel[..., :n] ** 2).sum(axis=-1))
 
 
 def joint_limit_margin(qpos: Array, w: CostWeights) -> Array:
