@@ -64,7 +64,6 @@ from .geometry import (
     abs_cosine,
     point_segment_distance,
     quat_to_mat,
-    quat_z_axis,
     symmetric_orientation_error,
 )
 from .scene import (
@@ -153,11 +152,16 @@ def _reach_target(traj: Trajectory, w: CostWeights) -> Array:
     return traj.s(SENSOR_CUBE_A_POS) + np.array([0.0, 0.0, w.reach_offset])
 
 
-def finger_face_misalignment(traj: Trajectory) -> Array:
+def finger_face_misalignment(traj: Trajectory, cube_axes: Array | None = None) -> Array:
     """min_j (1 - |y_ee . a_j|) over cube A's axes a_j, (K, T) in [0, 1 - 1/sqrt 3]:
-    0 when the fingers close along a face normal of cube A."""
-    y_ee = quat_to_mat(traj.s(SENSOR_EE_QUAT))[..., :, 1]
-    axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT))
+    0 when the fingers close along a face normal of cube A. ``cube_axes``
+    (K, T, 3, 3), cube A's rotation matrices, if the caller has them."""
+    q = traj.s(SENSOR_EE_QUAT)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    w_, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    # the hand's y axis: the second column of its rotation matrix
+    y_ee = np.stack([2 * (x * y - w_ * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w_ * x)], -1)
+    axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT)) if cube_axes is None else cube_axes
     dots = np.abs(np.einsum("...a,...aj->...j", y_ee, axes))
     return np.asarray(1.0 - dots.max(axis=-1))
 
@@ -178,13 +182,14 @@ def reach_cost(traj: Trajectory, env: EnvState, psi: float, w: CostWeights) -> A
     a = xy distance over ``reach_near`` clipped to 1: come down only once
     centred over the cube, or a finger pad lands on the cube's top."""
     dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
-    cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), quat_z_axis(traj.s(SENSOR_CUBE_A_QUAT)))
+    cube_axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT))
+    cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), cube_axes[..., :, 2])
     slow = ee_speed(traj) * np.exp(-dist / w.reach_slow_scale)
     ee = traj.s(SENSOR_EE_POS)
     target = _reach_target(traj, w)
     away = np.clip(np.linalg.norm(ee[..., :2] - target[..., :2], axis=-1) / w.reach_near, 0, 1)
     low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
-    face = w.face * finger_face_misalignment(traj) if w.face > 0 else 0.0
+    face = w.face * finger_face_misalignment(traj, cube_axes) if w.face > 0 else 0.0
     return np.asarray(
         w.reach * dist
         + w.tilt * np.abs(cos - psi)
