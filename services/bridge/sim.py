@@ -30,7 +30,8 @@ from ...scenarios.push_pull.cases import StartError, corners, make_start, valida
 from ...scenarios.push_pull.scenario import NAME, PushPullConfig
 from ...scenarios.push_pull.world import PushPullWorld, Start
 from ...schemas.messages import Disturbance, ResetRequest
-from .base import Array, BridgeError, RobotBridge, RobotReading
+from .base import Array, BridgeError, RobotReading
+from .stepped import SteppedWorldBridge
 
 __all__ = ["SimBridge"]
 
@@ -58,7 +59,7 @@ def _start_error(exc: StartError, fields: dict[str, str] | None = None) -> Bridg
     return BridgeError(field, message)
 
 
-class SimBridge(RobotBridge):
+class SimBridge(SteppedWorldBridge[PushPullWorld]):
     """A push-pull world stepped on demand (first implementation of :class:`RobotBridge`).
 
     Args:
@@ -79,8 +80,6 @@ class SimBridge(RobotBridge):
     def __init__(self, cfg: PushPullConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg or PushPullConfig()
-        self.world: PushPullWorld | None = None
-        self._ctrl = np.zeros(self.nu)
 
     # -- RobotBridge ------------------------------------------------------------------
     def read_state(self) -> RobotReading:
@@ -96,18 +95,6 @@ class SimBridge(RobotBridge):
             "contacts": np.array([float(world.obstacle_contacts.steps)]),
         }
         return np.array(d.qpos), np.array(d.qvel), extras, world.time
-
-    def apply_command(self, ctrl: Array) -> None:
-        """Set ``[vx, vy, suction]`` (MuJoCo clamps to the actuators' ranges)."""
-        self._ctrl = self.check_ctrl(ctrl).copy()
-
-    def hold(self) -> None:
-        """Zero velocity command and suction off."""
-        self._ctrl = np.zeros(self.nu)
-
-    def advance(self, duration: float) -> None:
-        """Step the world ``duration`` s of sim time (rounded to its timestep) with the command."""
-        self._require_world().step(self._ctrl, duration)
 
     def reset(self, request: ResetRequest) -> int:
         """Build and validate the start, then rebuild the world; return the new episode id."""
@@ -190,11 +177,6 @@ class SimBridge(RobotBridge):
         mujoco.mj_forward(world.model, world.data)
 
     # -- helpers --------------------------------------------------------------------
-    def _require_world(self) -> PushPullWorld:
-        if self.world is None:
-            raise BridgeError("episode", "no episode yet: send a reset first")
-        return self.world
-
     def _move_box(self, world: PushPullWorld, disturbance: Disturbance) -> None:
         robot = _xy(world.robot_pos())
         goal = _xy(world.goal)

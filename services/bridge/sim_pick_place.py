@@ -62,7 +62,8 @@ from ...scenarios.pick_place.scene import (
     SENSOR_FINGER_RIGHT_POS,
 )
 from ...schemas.messages import Disturbance, ResetRequest
-from .base import Array, BridgeError, RobotBridge, RobotReading
+from .base import Array, BridgeError, RobotReading
+from .stepped import SteppedWorldBridge
 
 __all__ = [
     "EXTRA_CUBE_MOVES",
@@ -117,7 +118,7 @@ def _yaw_of(quat: Array, field: str) -> float:
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
-class PickPlaceSimBridge(RobotBridge):
+class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
     """A pick-place world stepped on demand.
 
     Args:
@@ -141,10 +142,8 @@ class PickPlaceSimBridge(RobotBridge):
         self.bundle = PickPlaceScenario(cfg)
         self.cfg = self.bundle.cfg
 
-        self.world: PickPlaceWorld | None = None
         self.seed = 0
         self.moves = 0
-        self._ctrl = np.zeros(self.nu)
 
     # -- RobotBridge ------------------------------------------------------------------
     def read_state(self) -> RobotReading:
@@ -160,18 +159,6 @@ class PickPlaceSimBridge(RobotBridge):
         extras[EXTRA_SEED] = np.array([float(self.seed)])
         extras[EXTRA_REACTIVE] = np.array([1.0 if world.start.case == "reactive" else 0.0])
         return np.array(world.data.qpos), np.array(world.data.qvel), extras, world.time
-
-    def apply_command(self, ctrl: Array) -> None:
-        """Set 7 joint velocities (rad/s) + 2 finger commands (MuJoCo clamps to the ranges)."""
-        self._ctrl = self.check_ctrl(ctrl).copy()
-
-    def hold(self) -> None:
-        """Zero joint and finger velocities: the arm stops, the fingers keep their grip."""
-        self._ctrl = np.zeros(self.nu)
-
-    def advance(self, duration: float) -> None:
-        """Step the world ``duration`` s of sim time (rounded to its timestep) with the command."""
-        self._require_world().step(self._ctrl, duration)
 
     def check_reset(self, request: ResetRequest) -> None:
         """Check the scenario, the overrides and the case (raises :class:`BridgeError`)."""
@@ -226,11 +213,6 @@ class PickPlaceSimBridge(RobotBridge):
         )  # fmt: skip
 
     # -- helpers --------------------------------------------------------------------
-    def _require_world(self) -> PickPlaceWorld:
-        if self.world is None:
-            raise BridgeError("episode", "no episode yet: send a reset first")
-        return self.world
-
     def _start_for(self, request: ResetRequest) -> StartConfig:
         self.check_scenario(request)
         for name in ("robot_pose", "box_pose", "goal_pose"):
