@@ -330,11 +330,11 @@ def test_nodes_reject_and_count_malformed_pick_place_messages() -> None:
         assert test.get_one(
             KEYS.bridge_reset, ResetRequest(scenario="pick-place", case="vanilla"), ResetReply
         ).ok
-        test.publish(KEYS.cmd, Command(robot="r1", episode=1, ctrl=np.zeros(3), for_sim_time=0))
-        test.publish(KEYS.state, State(robot="r1", scenario="pick-place", episode=1,
-                                       qpos=np.zeros(9), qvel=np.zeros(8)))  # fmt: skip
-        test.publish(KEYS.observation, Observation(robot="r1", episode=1, values={"goal": 1}))
-        test.publish(KEYS.disturbance, Disturbance(robot="r1", kind="steal", target="box"))
+        bad_cmd = Command(robot="r1", episode=1, ctrl=np.zeros(3), for_sim_time=0)
+        bad_state = State(robot="r1", scenario="pick-place", episode=1, qpos=np.zeros(9),
+                          qvel=np.zeros(8))  # fmt: skip
+        bad_obs = Observation(robot="r1", episode=1, values={"goal": 1})
+        bad_move = Disturbance(robot="r1", kind="steal", target="box")
         ack = test.get_one(
             KEYS.disturbance_inject, Disturbance(robot="r1", kind="steal", target="box"), Ack
         )
@@ -348,15 +348,22 @@ def test_nodes_reject_and_count_malformed_pick_place_messages() -> None:
             return node.bus.stats.get(key).rejected
 
         b, o, d = services
-        assert wait_for(
-            lambda: (
-                rejected(b, KEYS.cmd) >= 1
-                and rejected(b, KEYS.disturbance) >= 1
-                and rejected(o, KEYS.state) >= 1
-                and rejected(d, KEYS.state) >= 1
-                and rejected(d, KEYS.observation) >= 1
-            )
-        ), {n.name: n.bus.stats.snapshot() for n in services}
+        # State and Observation mailboxes keep the latest message: a valid State the
+        # bridge publishes can replace a bad one before it is read, so each bad
+        # message is sent again until its receiver has rejected (and counted) one
+        checks = [
+            (b, KEYS.cmd, bad_cmd), (b, KEYS.disturbance, bad_move), (o, KEYS.state, bad_state),
+            (d, KEYS.state, bad_state), (d, KEYS.observation, bad_obs),
+        ]  # fmt: skip
+        for node, key, msg in checks:
+
+            def counted(node: Service = node, key: str = key, msg: object = msg) -> bool:
+                if rejected(node, key) >= 1:
+                    return True
+                test.publish(key, msg)
+                return False
+
+            assert wait_for(counted), (node.name, key, node.bus.stats.snapshot())
         assert bridge.moves == 0
     finally:
         for node in reversed(services):
