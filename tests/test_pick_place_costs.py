@@ -146,7 +146,15 @@ def test_pick_place_and_preplace() -> None:
         EnvState(),
     )
     assert c[0, 0] == pytest.approx(0.0, abs=1e-9)
-    assert c[1, 0] == pytest.approx(w.preplace_ori * (2 - 2 * math.cos(0.3)))
+    # turned 0.3 rad on the pre-place point: the orientation term, and (phi 0.089 above
+    # preplace_ori_near) the lift term holds it at the hover height until it is turned
+    phi = 2 - 2 * math.cos(0.3)
+    assert c[1, 0] == pytest.approx(w.preplace_ori * phi + w.preplace_lift * w.preplace_hover)
+    free = costs.build_cost(
+        CostSpec("prePlace", {"collision": False}), costs.CostWeights(preplace_ori_near=0.0)
+    )
+    turned = traj(state(a=above, gap=0.0, a_quat=yaw(0.3)))
+    assert free(turned, EnvState())[0, 0] == pytest.approx(w.preplace_ori * phi)
     # 0.2 m from the pre-place point: the lift term asks for the hover height too
     lift = w.preplace_lift * (w.preplace_height + w.preplace_hover)
     assert c[2, 0] == pytest.approx(w.preplace_dist * math.hypot(0.2, w.preplace_height) + lift)

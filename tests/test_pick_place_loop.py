@@ -148,7 +148,7 @@ def test_cli_rejects_bad_input() -> None:
 
 
 def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
-    # seed 2: one of the 45 of 50 Table II vanilla trials that succeed (3.3 s sim)
+    # seed 2: a Table II vanilla trial (50 of 50 succeed), 6.8 s sim
     start = scenario.start("vanilla", 2)
     r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=2, timeout=15.0)
     assert r.success, r.to_json()
@@ -166,7 +166,7 @@ def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
 def test_seeded_reactive_episode_recovers_from_all_three_disturbances(
     scenario: PickPlaceScenario,
 ) -> None:
-    # seed 9: cube A moved while reached, taken from the gripper, cube B moved (5.9 s sim)
+    # seed 9: cube A moved while reached, taken from the gripper, cube B moved (4.7 s sim)
     r = run_pick_place(scenario, scenario.start("reactive", 9), PickPlaceAipSource(), seed=9)
     assert r.success, r.to_json()
     assert [e["name"] for e in r.disturbances] == list(DISTURBANCES)

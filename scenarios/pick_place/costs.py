@@ -28,6 +28,10 @@ reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
   (ours, a = horizontal distance to P over ``preplace_near``, clipped to 1)
   carries cube A over cube B instead of along the straight line that
   pushes it into B's side (the 0.16 s horizon cannot plan around B).
+  With ``preplace_ori_near`` > 0 (ours) ``a`` is also at least
+  phi(A, B) / preplace_ori_near: cube A comes down onto B only once it is
+  turned like B. Turning it on the pre-place point pressed it into B's top
+  and slid it in the hand (vanilla seeds 29 and 35 failed so).
 - place = w_gripper (1 - l) + w_place |p_A - (p_B + cube_edge z)|: open the
   gripper with the cube kept on B.
 - collision (added to every action unless ``collision=False``):
@@ -112,6 +116,9 @@ class CostWeights(BaseModel):
     )
     preplace_near: float = Field(
         default=0.03, gt=0, description="horizontal distance below which A may descend, m"
+    )
+    preplace_ori_near: float = Field(
+        default=0.03, ge=0, description="phi(A, B) below which A may descend (0: any)"
     )
     place: float = Field(default=10.0, ge=0)
     cube_edge: float = Field(default=0.05, gt=0)
@@ -216,7 +223,10 @@ def preplace_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     hold = gripper_opening(traj, w)
     a = traj.s(SENSOR_CUBE_A_POS)
     d_xy = np.linalg.norm(a[..., :2] - target[..., :2], axis=-1)
-    away = np.clip(d_xy / w.preplace_near, 0, 1)
+    away = d_xy / w.preplace_near
+    if w.preplace_ori_near > 0:
+        away = np.maximum(away, ori / w.preplace_ori_near)
+    away = np.clip(away, 0, 1)
     low = np.maximum(target[..., 2] + w.preplace_hover - a[..., 2], 0.0)
     return np.asarray(
         w.preplace_dist * dist
