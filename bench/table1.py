@@ -121,8 +121,7 @@ def run_table1(
     if transport == "zenoh":
         runner = StackRunner(delta, timeout)
     else:
-        batch = 2 * cc.samples_per_alternative
-        backend = RolloutBackend(scenario.rollout_model, cc.horizon, cc.dt, batch, nthread)
+        backend = RolloutBackend.for_controller(scenario.rollout_model, cc, 2, nthread)
     try:
         for case in cases:
             for skill in skills:

@@ -109,9 +109,7 @@ def run_table2(
     rows: list[dict[str, Any]] = []
     trials_log: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
-    with RolloutBackend(
-        scenario.rollout_model, cc.horizon, cc.dt, 2 * cc.samples_per_alternative, nthread
-    ) as backend:
+    with RolloutBackend.for_controller(scenario.rollout_model, cc, 2, nthread) as backend:
         for case in cases:
             results: list[PickPlaceResult] = []
             for i in range(first_seed, first_seed + trials):

@@ -80,9 +80,7 @@ def run_push_pull(
     ctrl = M3P2I(ccfg, seed=seed)
     own_backend = backend is None
     if backend is None:
-        backend = RolloutBackend(
-            scenario.rollout_model, ccfg.horizon, ccfg.dt, 2 * ccfg.samples_per_alternative, nthread
-        )
+        backend = RolloutBackend.for_controller(scenario.rollout_model, ccfg, 2, nthread)
     seen: list[str] = []
     plans: list[dict[str, Any]] = []
     iter_ms: list[float] = []

@@ -168,9 +168,7 @@ def run_pick_place(
     )
     own_backend = backend is None
     if backend is None:
-        backend = RolloutBackend(
-            scenario.rollout_model, ccfg.horizon, ccfg.dt, 2 * ccfg.samples_per_alternative, nthread
-        )
+        backend = RolloutBackend.for_controller(scenario.rollout_model, ccfg, 2, nthread)
     plans: list[dict[str, Any]] = []
     iter_ms: list[float] = []
     shares: list[dict[str, float]] = []

@@ -161,3 +161,12 @@ def test_obstacle_still_pushes_a_free_box():
     w.step(np.zeros(3), 2.0)
     assert w.dyn_vel[0] > 0  # kept going
     assert w.box_pos()[0] > 0.55  # and pushed the box along
+
+
+def test_backend_for_controller_takes_horizon_step_and_batch_from_the_config():
+    from m3p2i_aip.scenarios.push_pull.scenario import PushPullConfig
+
+    cc = PushPullConfig().controller
+    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    with RolloutBackend.for_controller(m, cc, alternatives=3, nthread=1) as b:
+        assert (b.horizon, b.dt, b.max_batch) == (cc.horizon, cc.dt, 3 * cc.samples_per_alternative)

@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 from mujoco import rollout as mj_rollout
 
+from .config import ControllerConfig
 from .mjlog import route_mujoco_warnings
 
 Array = npt.NDArray[np.float64]
@@ -124,6 +125,20 @@ class RolloutBackend:
         self._sensor = np.zeros((max_batch, nstep, model.nsensordata))
         self._ctrl = np.zeros((max_batch, nstep, model.nu))
         self._init = np.zeros((max_batch, self.nstate))
+
+    @classmethod
+    def for_controller(
+        cls,
+        model: mujoco.MjModel,
+        ccfg: ControllerConfig,
+        alternatives: int = 2,
+        nthread: int | None = None,
+    ) -> RolloutBackend:
+        """A backend sized for ``ccfg``: its horizon and step, and batches of up to
+        ``alternatives`` x ``samples_per_alternative`` rollouts."""
+        return cls(
+            model, ccfg.horizon, ccfg.dt, alternatives * ccfg.samples_per_alternative, nthread
+        )
 
     def close(self) -> None:
         """Stop the thread pool."""
