@@ -6,11 +6,18 @@ leading dimensions (for instance (K, T) rollout batches).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .base import Array
 
 EPS = 1e-9
+
+
+def yaw_quat(yaw: float) -> Array:
+    """The quaternion w x y z (4,) of a rotation by ``yaw`` rad about the world z axis."""
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 def quat_to_mat(q: Array) -> Array:

@@ -13,7 +13,6 @@ metres, radians, seconds; quaternions (w, x, y, z).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -21,6 +20,7 @@ import mujoco
 import numpy as np
 
 from ..base import Array
+from ..rotations import yaw_quat
 from .arm import ARM_JOINTS, FINGER_JOINTS, FINGER_RANGE, HOME_Q
 from .scene import CUBE_A, CUBE_B, STICK, SceneConfig
 
@@ -43,10 +43,6 @@ class StartConfig:
     cube_a: Array
     cube_b: Array
     stick_moving: bool
-
-
-def _yaw_quat(yaw: float) -> Array:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 def start_configuration(
@@ -82,8 +78,8 @@ def start_configuration(
         ja = jitter(cfg.jitter_xy)
     jb = jitter(cfg.jitter_xy)
     bx, by = cfg.cube_b_xy
-    cube_a = np.concatenate([[ax + ja[0], ay + ja[1], az], _yaw_quat(ja[2])])
-    cube_b = np.concatenate([[bx + jb[0], by + jb[1], cfg.table_cube_z], _yaw_quat(jb[2])])
+    cube_a = np.concatenate([[ax + ja[0], ay + ja[1], az], yaw_quat(ja[2])])
+    cube_b = np.concatenate([[bx + jb[0], by + jb[1], cfg.table_cube_z], yaw_quat(jb[2])])
     return StartConfig(
         case=case,
         arm_q=np.array(HOME_Q, dtype=float),

@@ -32,6 +32,7 @@ from ...services.m3p2i.config import ControllerConfig, SamplerConfig
 from ...services.m3p2i.controller import Alternative
 from ...services.m3p2i.rollout import state_from
 from ..base import Array, CostFn, CostSpec, EnvState
+from ..rotations import yaw_quat
 from .arm import ARM_JOINTS, FINGER_JOINTS, ArmConfig
 from .cases import StartConfig, apply_start, start_configuration, stick_state
 from .costs import ENV_STICK_POS, ENV_STICK_VEL, CostWeights, build_cost
@@ -222,7 +223,7 @@ class PickPlaceWorld:
         """Put a cube at (x, y, z) (m) with yaw (rad), at rest (a hand moving it)."""
         a, v = self._cube_adr[name], self._cube_vadr[name]
         self.data.qpos[a : a + 3] = (xy[0], xy[1], z)
-        self.data.qpos[a + 3 : a + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        self.data.qpos[a + 3 : a + 7] = yaw_quat(yaw)
         self.data.qvel[v : v + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)
 

@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 
 from ..base import Array, EnvState
+from ..rotations import yaw_quat
 from .config import ArenaConfig
 from .model import build_mjcf
 from .observer import GoalErrors, goal_errors
@@ -95,7 +96,7 @@ class PushPullWorld:
         d.qpos[0:2] = start.robot
         q = self._box_qadr
         d.qpos[q : q + 3] = (*start.box, self.cfg.box_size[2] / 2)
-        d.qpos[q + 3 : q + 7] = (np.cos(start.box_yaw / 2), 0.0, 0.0, np.sin(start.box_yaw / 2))
+        d.qpos[q + 3 : q + 7] = yaw_quat(start.box_yaw)
         d.mocap_pos[self._dyn_mocap, :2] = start.dyn_pos
         self.dyn_vel = start.dyn_speed * np.array(
             [np.cos(start.dyn_heading), np.sin(start.dyn_heading)]

@@ -29,6 +29,7 @@ import numpy as np
 from ...scenarios.push_pull.cases import StartError, corners, make_start, validate_start
 from ...scenarios.push_pull.scenario import NAME, PushPullConfig
 from ...scenarios.push_pull.world import PushPullWorld, Start
+from ...scenarios.rotations import yaw_quat
 from ...schemas.messages import Disturbance, ResetRequest
 from .base import Array, BridgeError, RobotReading
 from .stepped import SteppedWorldBridge
@@ -199,7 +200,7 @@ class SimBridge(SteppedWorldBridge[PushPullWorld]):
         qadr = int(m.jnt_qposadr[m.joint("box").id])
         vadr = int(m.jnt_dofadr[m.joint("box").id])
         d.qpos[qadr : qadr + 3] = (box[0], box[1], self.cfg.arena.box_size[2] / 2)
-        d.qpos[qadr + 3 : qadr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        d.qpos[qadr + 3 : qadr + 7] = yaw_quat(yaw)
         d.qvel[vadr : vadr + 6] = 0.0
         _log.info("box moved to (%.3f, %.3f), yaw %.3f rad", box[0], box[1], yaw)
 

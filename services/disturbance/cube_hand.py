@@ -31,6 +31,7 @@ import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from ...scenarios.pick_place.scene import CUBE_A, CUBE_B, SceneConfig
+from ...scenarios.rotations import yaw_quat
 from ...schemas.messages import DisturbanceKind
 
 __all__ = [
@@ -40,7 +41,6 @@ __all__ = [
     "CubeMove",
     "DisturbanceConfig",
     "is_recovered",
-    "yaw_quat",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -89,11 +89,6 @@ class CubeMove:
     def pose(self) -> Array:
         """Position and quaternion w x y z (7,) of the move."""
         return np.array([self.xy[0], self.xy[1], self.z, *yaw_quat(self.yaw)])
-
-
-def yaw_quat(yaw: float) -> Array:
-    """The quaternion w x y z (4,) of a rotation by ``yaw`` rad about z."""
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 class CubeHand:
