@@ -51,6 +51,16 @@ from .scene import (
 )
 
 OBSERVATION_KEYS: tuple[str, ...] = ("reach", "hold", "preplace", "placed")
+#: The sensors :func:`observe` reads, with their shapes (m; quaternions w x y z).
+OBSERVED_SENSORS: dict[str, tuple[int, ...]] = {
+    SENSOR_EE_POS: (3,),
+    SENSOR_FINGER_LEFT_POS: (3,),
+    SENSOR_FINGER_RIGHT_POS: (3,),
+    SENSOR_CUBE_A_POS: (3,),
+    SENSOR_CUBE_A_QUAT: (4,),
+    SENSOR_CUBE_B_POS: (3,),
+    SENSOR_CUBE_B_QUAT: (4,),
+}
 
 
 class ObserverConfig(BaseModel):
@@ -213,13 +223,4 @@ def observe_sensordata(
     sensordata: Array, layout: SensorLayout, cfg: ObserverConfig | None = None
 ) -> dict[str, int]:
     """``observe`` on one sensordata vector (nsensor,) read through ``layout``."""
-    names = (
-        SENSOR_EE_POS,
-        SENSOR_FINGER_LEFT_POS,
-        SENSOR_FINGER_RIGHT_POS,
-        SENSOR_CUBE_A_POS,
-        SENSOR_CUBE_A_QUAT,
-        SENSOR_CUBE_B_POS,
-        SENSOR_CUBE_B_QUAT,
-    )
-    return observe({n: layout.get(sensordata, n) for n in names}, cfg)
+    return observe({n: layout.get(sensordata, n) for n in OBSERVED_SENSORS}, cfg)

@@ -43,6 +43,7 @@ import logging
 import numpy as np
 
 from ...scenarios.pick_place.cases import StartConfig
+from ...scenarios.pick_place.observer import OBSERVED_SENSORS
 from ...scenarios.pick_place.scenario import (
     NAME,
     PickPlaceConfig,
@@ -52,14 +53,7 @@ from ...scenarios.pick_place.scenario import (
 from ...scenarios.pick_place.scene import (
     CUBE_A,
     CUBE_B,
-    SENSOR_CUBE_A_POS,
-    SENSOR_CUBE_A_QUAT,
-    SENSOR_CUBE_B_POS,
-    SENSOR_CUBE_B_QUAT,
-    SENSOR_EE_POS,
     SENSOR_EE_ZAXIS,
-    SENSOR_FINGER_LEFT_POS,
-    SENSOR_FINGER_RIGHT_POS,
 )
 from ...schemas.messages import Disturbance, ResetRequest
 from .base import Array, BridgeError, RobotReading
@@ -81,16 +75,7 @@ __all__ = [
 _log = logging.getLogger("m3p2i.bridge.sim_pick_place")
 
 #: World sensors published as extras under their sensor names.
-SENSOR_EXTRAS: tuple[str, ...] = (
-    SENSOR_EE_POS,
-    SENSOR_EE_ZAXIS,
-    SENSOR_FINGER_LEFT_POS,
-    SENSOR_FINGER_RIGHT_POS,
-    SENSOR_CUBE_A_POS,
-    SENSOR_CUBE_A_QUAT,
-    SENSOR_CUBE_B_POS,
-    SENSOR_CUBE_B_QUAT,
-)
+SENSOR_EXTRAS: tuple[str, ...] = (*OBSERVED_SENSORS, SENSOR_EE_ZAXIS)
 #: Where the cubes' free joints sit in ``qpos`` (position (3,) then quaternion (4,)).
 QPOS_CUBE_A = slice(9, 16)
 QPOS_CUBE_B = slice(16, 23)

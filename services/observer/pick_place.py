@@ -13,32 +13,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...scenarios.pick_place.observer import OBSERVED_SENSORS, observe
 from ...scenarios.pick_place.observer import ObserverConfig as Thresholds
-from ...scenarios.pick_place.observer import observe
-from ...scenarios.pick_place.scene import (
-    SENSOR_CUBE_A_POS,
-    SENSOR_CUBE_A_QUAT,
-    SENSOR_CUBE_B_POS,
-    SENSOR_CUBE_B_QUAT,
-    SENSOR_EE_POS,
-    SENSOR_FINGER_LEFT_POS,
-    SENSOR_FINGER_RIGHT_POS,
-)
+from ...scenarios.pick_place.scene import SENSOR_CUBE_A_QUAT, SENSOR_CUBE_B_QUAT
 from ...schemas.messages import State
 from .core import ObserverConfig, StateObservationError
 
 __all__ = ["OBSERVED_EXTRAS", "PickPlaceStateObserver"]
 
-#: The extras the observation is computed from, with their shapes.
-OBSERVED_EXTRAS: dict[str, tuple[int, ...]] = {
-    SENSOR_EE_POS: (3,),
-    SENSOR_FINGER_LEFT_POS: (3,),
-    SENSOR_FINGER_RIGHT_POS: (3,),
-    SENSOR_CUBE_A_POS: (3,),
-    SENSOR_CUBE_A_QUAT: (4,),
-    SENSOR_CUBE_B_POS: (3,),
-    SENSOR_CUBE_B_QUAT: (4,),
-}
+#: The extras the observation is computed from, with their shapes (the observer's sensors).
+OBSERVED_EXTRAS: dict[str, tuple[int, ...]] = OBSERVED_SENSORS
 _QUATS = (SENSOR_CUBE_A_QUAT, SENSOR_CUBE_B_QUAT)
 
 
