@@ -22,13 +22,15 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 from ...schemas.messages import Ack, Disturbance, Observation, State
 from ..runtime.bus import Bus, Publisher
 from ..runtime.service import Service
 from .pick_place import CubeHandScheduler, HandInputError
 from .script import DisturbanceScheduler, DisturbanceScript, check_disturbance
+
+M = TypeVar("M", State, Observation)
 
 __all__ = ["SCHEDULERS", "DisturbanceNode", "Scheduler"]
 
@@ -128,27 +130,23 @@ class DisturbanceNode(Service):
             self.log.warning("rejected a message on %s (%d so far): %s", key, n, reason)
 
     def _on_state(self, state: State) -> None:
-        if state.robot != self.keys.robot:
-            self.bus.stats.add(self.keys.state, "rejected")
-            return
-        try:
-            with self._lock:
-                due = self.scheduler.on_state(state)
-        except HandInputError as exc:
-            self._reject(self.keys.state, str(exc))
-            return
-        for disturbance in due:
-            self._send(disturbance, "scripted")
+        self._schedule(self.keys.state, state, self.scheduler.on_state)
 
     def _on_observation(self, obs: Observation) -> None:
-        if obs.robot != self.keys.robot:
-            self.bus.stats.add(self.keys.observation, "rejected")
+        self._schedule(self.keys.observation, obs, self.scheduler.on_observation)
+
+    def _schedule(self, key: str, msg: M, on_message: Callable[[M], list[Disturbance]]) -> None:
+        """Feed ``msg`` (a State or Observation on ``key``) to the scheduler and send
+        what falls due; a message of another robot or one the hand cannot read is
+        rejected and counted."""
+        if msg.robot != self.keys.robot:
+            self.bus.stats.add(key, "rejected")
             return
         try:
             with self._lock:
-                due = self.scheduler.on_observation(obs)
+                due = on_message(msg)
         except HandInputError as exc:
-            self._reject(self.keys.observation, str(exc))
+            self._reject(key, str(exc))
             return
         for disturbance in due:
             self._send(disturbance, "scripted")
