@@ -20,6 +20,15 @@ def yaw_quat(yaw: float) -> Array:
     return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
+def quat_y_axis(q: Array) -> Array:
+    """Quaternions (..., 4) -> the body y axis in the world (..., 3): column 1 of
+    :func:`quat_to_mat`, without building the whole matrix."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), EPS)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], -1)
+
+
 def quat_to_mat(q: Array) -> Array:
     """Quaternions (..., 4) -> rotation matrices (..., 3, 3); column i is body axis i.
 

@@ -95,6 +95,14 @@ def test_reach_aligns_the_fingers_with_a_cube_face() -> None:
     assert off(traj(skew), EnvState())[0, 0] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_quat_y_axis_is_the_matrix_column() -> None:
+    from m3p2i_aip.scenarios.rotations import quat_to_mat, quat_y_axis
+
+    q = np.random.default_rng(1).normal(size=(5, 3, 4))  # unnormalised on purpose
+    np.testing.assert_array_equal(quat_y_axis(q), quat_to_mat(q)[..., :, 1])
+    assert quat_y_axis(np.array(yaw(math.pi / 2))) == pytest.approx([-1.0, 0.0, 0.0])
+
+
 def test_orientation_metric() -> None:
     assert geometry.symmetric_orientation_error(np.array(IDENT), np.array(IDENT)) == pytest.approx(
         0

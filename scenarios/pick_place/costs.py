@@ -63,6 +63,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..base import Array, CostFn, CostSpec, EnvState, Trajectory
+from ..rotations import quat_y_axis
 from .arm import JOINT_LIMITS
 from .geometry import (
     abs_cosine,
@@ -163,11 +164,7 @@ def finger_face_misalignment(traj: Trajectory, cube_axes: Array | None = None) -
     """min_j (1 - |y_ee . a_j|) over cube A's axes a_j, (K, T) in [0, 1 - 1/sqrt 3]:
     0 when the fingers close along a face normal of cube A. ``cube_axes``
     (K, T, 3, 3), cube A's rotation matrices, if the caller has them."""
-    q = traj.s(SENSOR_EE_QUAT)
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    w_, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    # the hand's y axis: the second column of its rotation matrix
-    y_ee = np.stack([2 * (x * y - w_ * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w_ * x)], -1)
+    y_ee = quat_y_axis(traj.s(SENSOR_EE_QUAT))
     axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT)) if cube_axes is None else cube_axes
     dots = np.abs(np.einsum("...a,...aj->...j", y_ee, axes))
     return np.asarray(1.0 - dots.max(axis=-1))
