@@ -22,7 +22,12 @@ DIMS = {
     "cube_a_quat": 4,
     "cube_b_pos": 3,
     "cube_b_quat": 4,
+    "arm_elbow_pos": 3,
+    "arm_wrist_pos": 3,
+    "arm_flange_pos": 3,
 }
+# The elbow, wrist and flange 0.6 m above the grasp point unless a test moves them.
+ARM_ABOVE = ((-0.3, 0.0, 0.6), (-0.1, 0.0, 0.6), (0.0, 0.0, 0.6))
 LAYOUT: SensorLayout
 _slices, _adr = {}, 0
 for _n, _d in DIMS.items():
@@ -40,9 +45,14 @@ def state(
     b: tuple[float, float, float] = (0.0, 0.2, 1.025),
     b_quat: tuple[float, ...] = IDENT,
     ee_quat: tuple[float, ...] = DOWN,
+    arm: tuple[tuple[float, float, float], ...] = ARM_ABOVE,
 ) -> dict[str, np.ndarray]:
     e = np.asarray(ee, float)
+    elbow, wrist, flange = (e + np.asarray(p, float) for p in arm)
     return {
+        "arm_elbow_pos": elbow,
+        "arm_wrist_pos": wrist,
+        "arm_flange_pos": flange,
         "ee_pos": e,
         "ee_quat": np.asarray(ee_quat, float),
         "ee_zaxis": np.asarray(ee_z, float),
@@ -168,7 +178,7 @@ def test_pick_place_and_preplace() -> None:
     assert c[2, 0] == pytest.approx(w.preplace_dist * math.hypot(0.2, w.preplace_height) + lift)
 
 
-def test_collision_cost_follows_the_moving_stick() -> None:
+def test_collision_cost_guards_the_arm_hand_and_fingertips() -> None:
     w = costs.CostWeights(table=0.0)
     ee = (0.0, 0.0, 1.3)
     cost = costs.build_cost(CostSpec("pick"), w)
@@ -177,15 +187,76 @@ def test_collision_cost_follows_the_moving_stick() -> None:
     assert np.allclose(cost(t, EnvState()), base(t, EnvState()))  # no stick known
     hit = EnvState(values={"stick_pos": np.array([0.0, 0.0, 1.3]), "stick_vel": np.zeros(3)})
     away = EnvState(values={"stick_pos": np.array([0.0, 0.5, 1.3]), "stick_vel": np.zeros(3)})
-    coming = EnvState(values={"stick_pos": np.array([0.0, -1.0, 1.3]), "stick_vel": [0, 50.0, 0]})
     extra_hit = (cost(t, hit) - base(t, EnvState()))[0]
-    # the ee on the stick's axis, the fingertips 0.04 m beside it
-    tips = 2 * math.exp(-(0.04 - w.stick_radius) / w.stick_scale)
-    assert extra_hit[0] == pytest.approx(w.stick * (1 + tips), rel=1e-6)
+
+    def term(gap: float, radius: float) -> float:
+        return math.exp(-max(gap - radius - w.stick_radius, 0.0) / w.stick_scale)
+
+    # the stick's axis through the grasp point: the flange -> grasp point segment
+    # touches it, the hand's crosswise capsule is hand_back above it (hand pointing
+    # down), the fingertips 0.04 m beside it, elbow and wrist segments 0.6 m above
+    expected = (
+        2 * term(0.6, w.arm_radius)
+        + term(0.0, w.arm_radius)
+        + term(w.hand_back, w.hand_radius)
+        + 2 * term(0.04, 0.0)
+    )
+    assert extra_hit[0] == pytest.approx(w.stick * expected, rel=1e-6)
     assert (cost(t, away) - base(t, EnvState()))[0, 0] < 0.01
-    # the stick reaches the ee at the second step (1 m at 50 m/s x 0.01 s per step)
-    approach = (cost(t, coming) - base(t, EnvState()))[0]
-    assert approach[0] < approach[1]
+    # 1 m away the term is skipped (every capsule clears it by > 6 stick_scale)
+    far = EnvState(values={"stick_pos": np.array([0.0, 1.0, 1.3]), "stick_vel": np.zeros(3)})
+    assert np.array_equal(cost(t, far), base(t, EnvState()))
+    # the forearm alone crossing the stick's axis counts too
+    forearm = state(ee=(0.0, -0.3, 1.1), arm=((0.0, 0.6, 0.2), (0.0, 0.3, 0.2), (0.0, 0.3, 0.2)))
+    cross = (cost(traj(forearm), hit) - base(traj(forearm), EnvState()))[0, 0]
+    assert cross >= w.stick
+
+
+def test_stick_shadow_weights_what_lies_ahead_of_the_stick() -> None:
+    a = np.array([[-0.25, 0.0, 1.3]])
+    b = np.array([[0.25, 0.0, 1.3]])
+    # a vertical segment through the stick's height, 0.3 m further along +y
+    seg0 = np.array([0.0, 0.3, 1.2]).reshape(1, 1, 1, 3)
+    seg1 = np.array([0.0, 0.3, 1.4]).reshape(1, 1, 1, 3)
+    towards = np.array([0.0, 0.1, 0.0])
+    gap, weight = costs.stick_gap(seg0, seg1, a, b, towards, shadow=3.0)
+    # ahead of the stick: the gap across its path (0), weighted by the time to arrival
+    assert gap[0, 0, 0] == pytest.approx(0.0, abs=1e-12)
+    assert weight[0, 0, 0] == pytest.approx(math.exp(-0.3 / (0.1 * 3.0)))
+    gap, weight = costs.stick_gap(seg0, seg1, a, b, -towards, shadow=3.0)
+    assert gap[0, 0, 0] == pytest.approx(0.3) and weight[0, 0, 0] == 1.0  # moving away
+    gap, weight = costs.stick_gap(seg0, seg1, a, b, towards, shadow=0.0)
+    assert gap[0, 0, 0] == pytest.approx(0.3) and weight[0, 0, 0] == 1.0  # no shadow
+    # running ahead lowers the term only by exp(-d / (v shadow)); clearing the path
+    # (the whole arm 0.3 m over the stick) removes it
+    w = costs.CostWeights(table=0.0)
+    cost = costs.build_cost(CostSpec("reach"), w)
+    coming = EnvState(values={"stick_pos": np.array([0.0, 0.0, 1.3]), "stick_vel": towards})
+    up = ((-0.3, 0.0, 0.1), (-0.1, 0.0, 0.1), (0.0, 0.0, 0.1))
+    low, ahead, over = (
+        state(ee=e, arm=up) for e in ((0.0, 0.3, 1.25), (0.0, 0.35, 1.25), (0.0, 0.3, 1.6))
+    )
+    t = traj(low, ahead, over)
+    c = (cost(t, coming) - no_collision("reach")(t, EnvState()))[:, 0]
+    assert c[1] / c[0] == pytest.approx(math.exp(-0.05 / (0.1 * w.stick_shadow)), rel=1e-6)
+    assert c[2] < 0.01 * c[0]
+
+
+def test_segment_segment_distance() -> None:
+    rng = np.random.default_rng(0)
+    p0, p1, q0, q1 = (rng.normal(size=(200, 3)) for _ in range(4))
+    d = geometry.segment_segment_distance(p0, p1, q0, q1)
+    s = np.linspace(0.0, 1.0, 301)
+    for i in range(0, 200, 10):
+        on_p = p0[i] + s[:, None] * (p1[i] - p0[i])
+        on_q = q0[i] + s[:, None] * (q1[i] - q0[i])
+        grid = np.linalg.norm(on_p[:, None] - on_q[None], axis=-1).min()
+        assert d[i] <= grid + 1e-12 and d[i] > grid - 1e-3
+    x, y, z = np.eye(3)
+    dist = geometry.segment_segment_distance
+    assert dist(0 * x, x, y, x + y) == pytest.approx(1.0)  # parallel
+    assert dist(-x, x, 0.5 * z - y, 0.5 * z + y) == pytest.approx(0.5)  # crossing
+    assert dist(0 * x, 0 * x, 2 * x, 3 * x) == pytest.approx(2.0)  # a point and a segment
 
 
 def test_joint_limit_margin() -> None:

@@ -9,6 +9,7 @@ import mujoco.rollout
 import numpy as np
 import pytest
 from m3p2i_aip.scenarios.pick_place import arm, cases, scene
+from m3p2i_aip.scenarios.pick_place.arm import HOME_Q
 
 
 @pytest.fixture(scope="module")
@@ -18,7 +19,7 @@ def models() -> dict[str, mujoco.MjModel]:
 
 def test_variants_share_state_layout(models: dict[str, mujoco.MjModel]) -> None:
     w, r = models["world"], models["rollout"]
-    assert (w.nq, w.nv, w.nu, w.nsensordata) == (r.nq, r.nv, r.nu, r.nsensordata) == (23, 21, 9, 33)
+    assert (w.nq, w.nv, w.nu, w.nsensordata) == (r.nq, r.nv, r.nu, r.nsensordata) == (23, 21, 9, 42)
     assert w.opt.timestep == pytest.approx(0.002) and r.opt.timestep == pytest.approx(0.01)
     assert r.opt.iterations < w.opt.iterations
     assert r.geom("link3_c0").contype == 0 and r.geom("stick_geom").contype == 0
@@ -171,7 +172,24 @@ def test_start_configurations_and_stick() -> None:
     p0, v0 = cases.stick_state(0.0, cfg)
     assert p0[1] == pytest.approx(lo) and v0[1] == pytest.approx(cfg.stick_speed)
     span_t = (hi - lo) / cfg.stick_speed
+    # one crossing (the default), then at rest where it ended
     p1, v1 = cases.stick_state(1.5 * span_t, cfg)
-    assert p1[1] == pytest.approx((lo + hi) / 2) and v1[1] == pytest.approx(-cfg.stick_speed)
+    assert p1[1] == pytest.approx(hi) and not v1.any()
+    back = cfg.model_copy(update={"stick_crossings": 2})
+    p2, v2 = cases.stick_state(1.5 * span_t, back)
+    assert p2[1] == pytest.approx((lo + hi) / 2) and v2[1] == pytest.approx(-cfg.stick_speed)
+    p3, v3 = cases.stick_state(2.5 * span_t, back)
+    assert p3[1] == pytest.approx(lo) and not v3.any()
     parked, vp = cases.stick_state(3.0, cfg, moving=False)
     assert parked[1] == pytest.approx(cfg.stick_parked_y) and not vp.any()
+
+
+def test_arm_point_sensors_sit_at_the_joint_bodies(models: dict[str, mujoco.MjModel]) -> None:
+    m = models["world"]
+    d = mujoco.MjData(m)
+    d.qpos[:7] = HOME_Q
+    mujoco.mj_forward(m, d)
+    layout = scene.sensor_layout(m)
+    for name, joint in zip(scene.SENSOR_ARM_POINTS, scene.ARM_POINT_JOINTS, strict=True):
+        body = int(m.jnt_bodyid[m.joint(joint).id])
+        np.testing.assert_allclose(layout.get(d.sensordata, name), d.xpos[body], atol=1e-9)

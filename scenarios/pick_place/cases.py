@@ -95,9 +95,10 @@ def stick_state(
 ) -> tuple[Array, Array]:
     """The stick's centre position (3,) (m) and velocity (3,) (m/s) at time ``t`` (s).
 
-    Moving: a triangle wave in y between ``cfg.stick_y_range`` at
-    ``cfg.stick_speed``, starting at the low end and moving towards +y.
-    Parked: at ``cfg.stick_parked_y`` with zero velocity.
+    Moving: ``cfg.stick_crossings`` legs across ``cfg.stick_y_range`` at
+    ``cfg.stick_speed``, starting at the low end towards +y (a triangle wave),
+    then at rest where the last leg ended. Parked: at ``cfg.stick_parked_y``
+    with zero velocity.
     """
     cfg = cfg or SceneConfig()
     pos = np.array([cfg.stick_x, cfg.stick_parked_y, cfg.stick_height])
@@ -106,7 +107,12 @@ def stick_state(
     span = hi - lo
     if not moving or cfg.stick_speed == 0.0 or span <= 0.0:
         return pos, vel
-    s = (cfg.stick_speed * t) % (2 * span)
+    s = cfg.stick_speed * t
+    legs = cfg.stick_crossings
+    if s >= legs * span:
+        pos[1] = hi if legs % 2 else lo
+        return pos, vel
+    s %= 2 * span
     if s <= span:
         pos[1], vel[1] = lo + s, cfg.stick_speed
     else:

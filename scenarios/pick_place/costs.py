@@ -35,11 +35,22 @@ reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
 - place = w_gripper (1 - l) + w_place |p_A - (p_B + cube_edge z)|: open the
   gripper with the cube kept on B.
 - collision (added to every action unless ``collision=False``):
-  w_stick exp(-d_stick / stick_scale) over the ee and both fingertips, with
-  d_stick the distance to the stick's axis segment minus its radius, the
-  stick predicted at constant velocity from ``env.values["stick_pos"]`` /
-  ``["stick_vel"]`` (skipped if absent), plus w_table exp(-h / table_scale)
-  with h the fingertips' height above the table top (clipped at 0), plus
+  w_stick sum_c s_c exp(-max(g_c - r_c - r_stick, 0) / stick_scale) over
+  the robot's capsules c (ours: elbow -> wrist -> flange -> grasp point,
+  the hand's crosswise capsule and the two fingertips; the paper's term and
+  our first version guarded the grasp point and fingertips only, and the
+  forearm swept into the stick). g_c is the axis-to-axis distance to the
+  stick's segment, the stick predicted at constant velocity from
+  ``env.values["stick_pos"]`` / ``["stick_vel"]`` (skipped if absent, or
+  a resting stick out of every capsule's range). s_c = 1, except (ours) for
+  a capsule ahead of a moving stick along its motion u: it lies in the
+  stick's *shadow*, its gap is measured across the stick's path (in the
+  plane normal to u) and s_c = exp(-ahead / (|v| stick_shadow)). With the
+  plain distance the short horizon only saw "move away": the arm ran ahead
+  of the stick along its motion until cornered; in the shadow running ahead
+  lowers the term slowly and clearing the path (over the stick) at once.
+  Plus w_table exp(-h / table_scale) with h the fingertips' height above
+  the table top (clipped at 0), plus
   (ours) a joint-limit margin w_limits sum_j relu(margin - distance of q_j
   to its nearer limit) / margin over the seven arm joints (qpos[..., :7]).
   The paper's costs leave the arm's null space free; the sampled joint
@@ -67,11 +78,13 @@ from ..rotations import quat_y_axis
 from .arm import JOINT_LIMITS
 from .geometry import (
     abs_cosine,
-    point_segment_distance,
     quat_to_mat,
+    segment_segment_closest,
+    segment_segment_distance,
     symmetric_orientation_error,
 )
 from .scene import (
+    SENSOR_ARM_POINTS,
     SENSOR_CUBE_A_POS,
     SENSOR_CUBE_A_QUAT,
     SENSOR_CUBE_B_POS,
@@ -129,6 +142,13 @@ class CostWeights(BaseModel):
     stick_radius: float = Field(default=0.015, ge=0)
     stick_half_length: float = Field(default=0.25, ge=0)
     stick_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    stick_shadow: float = Field(
+        default=3.0, ge=0, description="time scale of the stick's shadow ahead of it (0: off), s"
+    )
+    arm_radius: float = Field(default=0.06, ge=0, description="elbow-to-hand segments' radius, m")
+    hand_half_width: float = Field(default=0.085, ge=0, description="hand capsule half-length, m")
+    hand_back: float = Field(default=0.0734, description="hand capsule behind the grasp point, m")
+    hand_radius: float = Field(default=0.03, ge=0, description="hand capsule radius, m")
     table: float = Field(default=1.0, ge=0)
     table_scale: float = Field(default=0.01, gt=0)
     table_top: float = 1.0
@@ -240,33 +260,105 @@ def place_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     return np.asarray(w.gripper * (1.0 - gripper_opening(traj, w)) + w.place * dist)
 
 
-def stick_prediction(traj: Trajectory, env: EnvState) -> Array | None:
-    """The stick centre after each step, (T, 3), at constant velocity; None if unknown."""
+def stick_prediction(traj: Trajectory, env: EnvState) -> tuple[Array, Array] | None:
+    """The stick centre after each step at constant velocity, (T, 3), and its velocity (3,)
+    (m/s); None if unknown."""
     if ENV_STICK_POS not in env.values:
         return None
     pos = np.asarray(env.values[ENV_STICK_POS], float).reshape(3)
     vel = np.asarray(env.values.get(ENV_STICK_VEL, np.zeros(3)), float).reshape(3)
     steps = np.arange(1, traj.sensor.shape[1] + 1, dtype=float)[:, None]
-    return np.asarray(pos + vel * steps * traj.dt)
+    return np.asarray(pos + vel * steps * traj.dt), vel
+
+
+def robot_capsules(traj: Trajectory, w: CostWeights) -> tuple[Array, Array, Array]:
+    """The robot from the elbow to the fingertips as capsules: ends (K, T, S, 3) twice, radii (S,).
+
+    Elbow -> wrist -> flange -> grasp point (radius ``arm_radius``), the
+    hand's crosswise capsule (``hand_half_width`` either side along the
+    hand's y axis, ``hand_back`` behind the grasp point, ``hand_radius``)
+    and the two fingertips as points.
+    """
+    elbow, wrist, flange = (traj.s(n) for n in SENSOR_ARM_POINTS)
+    ee = traj.s(SENSOR_EE_POS)
+    tips = (traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS))
+    rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
+    centre = ee - w.hand_back * rot[..., :, 2]
+    across = w.hand_half_width * rot[..., :, 1]
+    starts = np.stack([elbow, wrist, flange, centre - across, *tips], axis=-2)
+    ends = np.stack([wrist, flange, ee, centre + across, *tips], axis=-2)
+    radii = np.array([w.arm_radius] * 3 + [w.hand_radius, 0.0, 0.0])
+    return starts, ends, radii
+
+
+def stick_gap(
+    starts: Array, ends: Array, a: Array, b: Array, vel: Array, shadow: float
+) -> tuple[Array, Array]:
+    """Axis-to-axis gap between robot capsules [starts, ends] (K, T, S, 3) and the stick
+    [a, b] (T, 3) in metres, and the weight of each gap (K, T, S) in [0, 1].
+
+    Without ``shadow`` (s) or with the stick at rest: the 3-D segment
+    distance, weight 1. With it, a capsule ahead of the stick along its
+    motion u is in the stick's *shadow*: its gap is measured in the plane
+    normal to u (what it has to clear before the stick arrives) with weight
+    exp(-ahead / (|v| shadow)), ahead the distance along u; behind the stick
+    the 3-D distance counts. Running ahead of the stick then lowers the cost
+    only slowly, leaving the band sideways (over or under the stick) at once.
+    """
+    a_, b_ = a[None, :, None, :], b[None, :, None, :]
+    dist3 = segment_segment_distance(starts, ends, a_, b_)
+    speed = float(np.linalg.norm(vel))
+    if shadow <= 0 or speed < 1e-9:
+        return dist3, np.ones_like(dist3)
+    u = vel / speed
+
+    def flat(x: Array) -> Array:
+        return np.asarray(x - np.sum(x * u, axis=-1, keepdims=True) * u)
+
+    s, t = segment_segment_closest(flat(starts), flat(ends), flat(a_), flat(b_))
+    near = starts + s[..., None] * (ends - starts)
+    ahead = np.sum((near - 0.5 * (a_ + b_)) * u, axis=-1)
+    gap_flat = np.linalg.norm(flat(near) - flat(a_ + t[..., None] * (b_ - a_)), axis=-1)
+    in_shadow = ahead > 0
+    gap = np.where(in_shadow, gap_flat, dist3)
+    weight = np.where(in_shadow, np.exp(-np.maximum(ahead, 0.0) / (speed * shadow)), 1.0)
+    return np.asarray(gap), np.asarray(weight)
+
+
+def _stick_out_of_range(
+    starts: Array, ends: Array, radii: Array, centre: Array, w: CostWeights
+) -> bool:
+    """Whether every capsule clears the stick (centre (T, 3)) by more than 6 ``stick_scale``
+    (each term below 0.0025 ``stick``), from a bound that needs no segment
+    pairs: no point of a capsule is nearer the stick's centre than the
+    capsule's midpoint less half its length, nor the stick's points nearer
+    than their centre less the stick's half-length."""
+    mid = 0.5 * (starts + ends)
+    half = 0.5 * np.linalg.norm(ends - starts, axis=-1)
+    d_mid = np.linalg.norm(mid - centre[None, :, None, :], axis=-1)
+    bound = d_mid - half - radii - w.stick_half_length - w.stick_radius
+    return bool(bound.min() > 6 * w.stick_scale)
 
 
 def collision_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
-    """Moving-stick and table avoidance for the ee and fingertips, (K, T)."""
-    points = np.stack(
-        [traj.s(SENSOR_EE_POS), traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)],
-        axis=-2,
-    )  # (K, T, 3 points, 3)
+    """Moving-stick avoidance for the arm, hand and fingertips, table avoidance for the
+    fingertips, (K, T)."""
+    points = np.stack([traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)], axis=-2)
     cost = np.zeros(points.shape[:2])
-    centre = stick_prediction(traj, env)
-    if centre is not None and w.stick > 0:
+    stick = stick_prediction(traj, env)
+    if stick is not None and w.stick > 0:
+        centre, vel = stick
         axis = np.asarray(w.stick_axis, float)
         axis = axis / max(float(np.linalg.norm(axis)), 1e-9) * w.stick_half_length
-        a = (centre - axis)[None, :, None, :]
-        b = (centre + axis)[None, :, None, :]
-        d = np.maximum(point_segment_distance(points, a, b) - w.stick_radius, 0.0)
-        cost += w.stick * np.exp(-d / w.stick_scale).sum(axis=-1)
+        starts, ends, radii = robot_capsules(traj, w)
+        a, b = centre - axis, centre + axis
+        moving = w.stick_shadow > 0 and float(np.linalg.norm(vel)) > 1e-9
+        if moving or not _stick_out_of_range(starts, ends, radii, centre, w):
+            gap, weight = stick_gap(starts, ends, a, b, vel, w.stick_shadow)
+            clear = np.maximum(gap - radii - w.stick_radius, 0.0)
+            cost += w.stick * (weight * np.exp(-clear / w.stick_scale)).sum(axis=-1)
     if w.table > 0:
-        h = np.maximum(points[..., 1:, 2] - w.table_top, 0.0)
+        h = np.maximum(points[..., 2] - w.table_top, 0.0)
         cost += w.table * np.exp(-h / w.table_scale).sum(axis=-1)
     if w.limits > 0:
         cost += w.limits * joint_limit_margin(traj.qpos, w)

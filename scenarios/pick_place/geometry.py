@@ -14,7 +14,8 @@ from ..rotations import EPS, phi_axes, quat_to_mat
 __all__ = [
     "EPS",
     "abs_cosine",
-    "point_segment_distance",
+    "segment_segment_closest",
+    "segment_segment_distance",
     "quat_to_mat",
     "quat_z_axis",
     "symmetric_orientation_error",
@@ -43,10 +44,29 @@ def abs_cosine(a: Array, b: Array) -> Array:
     return np.asarray(np.clip(num / np.maximum(den, EPS), 0.0, 1.0))
 
 
-def point_segment_distance(p: Array, a: Array, b: Array) -> Array:
-    """Distance from points ``p`` (..., 3) to the segments [a, b] (..., 3) (broadcast), (...,)."""
-    ab = b - a
-    t = np.sum((p - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), EPS)
-    t = np.clip(t, 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    return np.asarray(np.linalg.norm(p - closest, axis=-1))
+def segment_segment_closest(p0: Array, p1: Array, q0: Array, q1: Array) -> tuple[Array, Array]:
+    """Parameters (s, t) in [0, 1] of the closest points p0 + s (p1 - p0) and q0 + t (q1 - q0)
+    of two segments (..., 3) (broadcast), each (...,).
+
+    s from the unclamped solution, t from s, then s again from the clamped t
+    (exact for every pair, parallel and degenerate segments included).
+    """
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.sum(d1 * d1, axis=-1)
+    e = np.sum(d2 * d2, axis=-1)
+    f = np.sum(d2 * r, axis=-1)
+    c = np.sum(d1 * r, axis=-1)
+    b = np.sum(d1 * d2, axis=-1)
+    denom = a * e - b * b
+    s = np.where(denom > EPS, np.clip((b * f - c * e) / np.maximum(denom, EPS), 0.0, 1.0), 0.0)
+    t = (b * s + f) / np.maximum(e, EPS)
+    t_c = np.clip(t, 0.0, 1.0)
+    s = np.where(t != t_c, np.clip((b * t_c - c) / np.maximum(a, EPS), 0.0, 1.0), s)
+    return np.asarray(s), np.asarray(t_c)
+
+
+def segment_segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> Array:
+    """Shortest distance between the segments [p0, p1] and [q0, q1] (..., 3) (broadcast), (...,)."""
+    s, t = segment_segment_closest(p0, p1, q0, q1)
+    gap = p0 + s[..., None] * (p1 - p0) - (q0 + t[..., None] * (q1 - q0))
+    return np.asarray(np.linalg.norm(gap, axis=-1))

@@ -57,6 +57,11 @@ SENSOR_CUBE_A_QUAT = "cube_a_quat"
 SENSOR_CUBE_B_POS = "cube_b_pos"
 SENSOR_CUBE_B_QUAT = "cube_b_quat"
 SENSOR_STICK_POS = "stick_pos"
+# Origins of the bodies that carry arm joints 4, 5 and 7 (elbow, wrist, flange): with the
+# grasp point they trace the arm's polyline from the elbow to the hand for the collision
+# cost. Found by joint name, so a loaded arm MJCF gets them too.
+ARM_POINT_JOINTS: tuple[str, ...] = ("joint4", "joint5", "joint7")
+SENSOR_ARM_POINTS: tuple[str, ...] = ("arm_elbow_pos", "arm_wrist_pos", "arm_flange_pos")
 SENSOR_NAMES: tuple[str, ...] = (
     SENSOR_EE_POS,
     SENSOR_EE_QUAT,
@@ -68,6 +73,7 @@ SENSOR_NAMES: tuple[str, ...] = (
     SENSOR_CUBE_B_POS,
     SENSOR_CUBE_B_QUAT,
     SENSOR_STICK_POS,
+    *SENSOR_ARM_POINTS,
 )
 
 # Collision bits: the robot (contype 2, conaffinity 1) touches the rest of the
@@ -84,8 +90,9 @@ class SceneConfig(BaseModel):
     centre of the stand; cube A sits on it in the shelf case, with the plate
     ``plate_clearance`` above the cube's top (a top grasp does not fit, a
     side grasp from the robot's side does). The stick is a horizontal capsule
-    along world x at ``stick_height`` that sweeps y back and forth inside
-    ``stick_y_range`` at ``stick_speed``.
+    along world x at ``stick_height`` that crosses the workspace in y from
+    ``stick_y_range[0]`` to ``[1]`` at ``stick_speed`` (``stick_crossings``
+    legs back and forth, then it rests where the last leg ended).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -110,7 +117,8 @@ class SceneConfig(BaseModel):
     stick_half_length: float = Field(default=0.25, gt=0)
     stick_height: float = Field(default=1.3, gt=0)
     stick_x: float = 0.0
-    stick_y_range: tuple[float, float] = (-0.45, 0.45)
+    stick_y_range: tuple[float, float] = (-0.45, 0.9)
+    stick_crossings: int = Field(default=1, ge=0, description="legs across stick_y_range")
     stick_speed: float = Field(default=0.1, ge=0, description="m/s along y")
     stick_parked_y: float = Field(default=0.9, description="y of the stick when it is idle")
     jitter_xy: float = Field(default=0.02, ge=0, description="seeded cube xy jitter bound, m")
@@ -310,7 +318,11 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
         (SENSOR_CUBE_B_QUAT, S.mjSENS_FRAMEQUAT, Ob.mjOBJ_BODY, CUBE_B),
         (SENSOR_STICK_POS, S.mjSENS_FRAMEPOS, Ob.mjOBJ_BODY, STICK),
     )
-    for name, typ, objtype, objname in rows:
+    arm_points = tuple(
+        (name, S.mjSENS_FRAMEPOS, Ob.mjOBJ_XBODY, spec.joint(joint).parent.name)
+        for name, joint in zip(SENSOR_ARM_POINTS, ARM_POINT_JOINTS, strict=True)
+    )
+    for name, typ, objtype, objname in (*rows, *arm_points):
         spec.add_sensor(name=name, type=typ, objtype=objtype, objname=objname)
 
 
