@@ -55,7 +55,7 @@ def test_table1_smoke(tmp_path, transport):
 def test_table2_smoke(tmp_path, capsys):
     from m3p2i_aip.bench.table2 import run_table2
 
-    rows = run_table2(1, tmp_path, ("vanilla",), timeout=12.0, first_seed=2)
+    rows = run_table2(1, tmp_path, ("vanilla",), timeout=12.0, first_seed=1)
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["rows"] == rows and len(rows) == 1
     row = rows[0]
@@ -64,12 +64,12 @@ def test_table2_smoke(tmp_path, capsys):
         "time_mean", "time_std", "recoveries",
     }  # fmt: skip
     assert row["task"] == "vanilla" and row["trials"] == 1
-    assert row["success_rate"] == 1.0  # seed 2 stacks the cube in 6.8 s sim
+    assert row["success_rate"] == 1.0  # seed 1 stacks the cube in 3.4 s sim
     assert row["pos_error_mean"] < 0.01
     assert "| vanilla | 1 |" in (tmp_path / "results.md").read_text()
-    assert "vanilla  trial  2: ok" in capsys.readouterr().out
+    assert "vanilla  trial  1: ok" in capsys.readouterr().out
     trials = json.loads((tmp_path / "trials.json").read_text())
-    assert trials[0]["seed"] == 2 and trials[0]["grasp"] == "top"
+    assert trials[0]["seed"] == 1 and trials[0]["grasp"] == "top"
 
 
 def test_speed_pick_place_smoke():

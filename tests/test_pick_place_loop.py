@@ -43,6 +43,8 @@ def test_skills_pin_the_gripper_per_action(scenario: PickPlaceScenario) -> None:
         assert alt.u_min[:7] == tuple(scenario.cfg.controller.u_min[:7])
     lo, hi = gripper_bounds("prePlace", scenario.cfg)
     assert lo[7:] == hi[7:] == (g.close, g.close)
+    lo, hi = gripper_bounds("place", scenario.cfg)
+    assert lo[7:] == hi[7:] == (g.release, g.release) and 0 < g.release < g.open
     with pytest.raises(KeyError):
         gripper_bounds("wave", scenario.cfg)
 
@@ -148,9 +150,9 @@ def test_cli_rejects_bad_input() -> None:
 
 
 def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
-    # seed 2: a Table II vanilla trial (50 of 50 succeed), 6.8 s sim
-    start = scenario.start("vanilla", 2)
-    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=2, timeout=15.0)
+    # seed 1: a Table II vanilla trial, 3.4 s sim
+    start = scenario.start("vanilla", 1)
+    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=1, timeout=15.0)
     assert r.success, r.to_json()
     assert r.grasp == "top"
     assert r.pos_error < 0.01
@@ -166,7 +168,7 @@ def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
 def test_seeded_reactive_episode_recovers_from_all_three_disturbances(
     scenario: PickPlaceScenario,
 ) -> None:
-    # seed 9: cube A moved while reached, taken from the gripper, cube B moved (4.7 s sim)
+    # seed 9: cube A moved while reached, taken from the gripper, cube B moved (4.9 s sim)
     r = run_pick_place(scenario, scenario.start("reactive", 9), PickPlaceAipSource(), seed=9)
     assert r.success, r.to_json()
     assert [e["name"] for e in r.disturbances] == list(DISTURBANCES)

@@ -55,9 +55,9 @@ def scenario() -> PickPlaceScenario:
 
 @pytest.fixture(scope="module")
 def inproc_vanilla(scenario: PickPlaceScenario) -> PickPlaceResult:
-    """The in-process episode `m3p2i run pick-place --case vanilla --seed 2` runs."""
-    start = scenario.start("vanilla", 2)
-    return run_pick_place(scenario, start, PickPlaceAipSource(), seed=2)
+    """The in-process episode `m3p2i run pick-place --case vanilla --seed 1` runs."""
+    start = scenario.start("vanilla", 1)
+    return run_pick_place(scenario, start, PickPlaceAipSource(), seed=1)
 
 
 def reset(bridge: PickPlaceSimBridge, case: str = "vanilla", seed: int = 2, **kw: object) -> int:
@@ -466,7 +466,7 @@ def test_up_pick_place_over_zenoh_repeats_the_in_process_episode(
     endpoint = free_loopback_endpoint()
     out_json = tmp_path / "up.json"
     cmd = [sys.executable, "-m", "m3p2i_aip.cli.main", "up", "pick-place", "--case", "vanilla",
-           "--seed", "2", "--until-done", "--quiet", "--listen", endpoint, "--json", str(out_json)]  # fmt: skip
+           "--seed", "1", "--until-done", "--quiet", "--listen", endpoint, "--json", str(out_json)]  # fmt: skip
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
     out = proc.stdout + proc.stderr

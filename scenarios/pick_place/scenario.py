@@ -6,8 +6,12 @@ Mirrors ``PushPullScenario``: ``cfg``, ``rollout_model``, ``layout``,
 
 The gripper is *commanded by the active action*, not sampled: every
 alternative pins the two finger channels through its own control bounds
-(``Alternative.u_min == u_max`` on the finger dimensions): reach and place
-open the fingers, pick and prePlace close them. The controller samples only
+(``Alternative.u_min == u_max`` on the finger dimensions): reach opens the
+fingers, pick and prePlace close them, and place opens them at a fifth of
+the reach speed (``GripperCommands.release``): fingers snapping open under
+cube A kicked it up to 5 mm off B's centre (20 vanilla trials: final error
+0.0065 -> 0.0047 m at 0.3, 0.0048 m at 0.5; 0.15 let the arm drift for
+longer, 0.0066 m and 7.7 s). The controller samples only
 the 7 arm joint velocities (rad/s); the finger channels of a sample are the
 action's command. The blended command of alternatives that agree on the
 gripper (reach top + side) keeps that command.
@@ -67,8 +71,9 @@ class GripperCommands(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    open: float = Field(default=1.5, gt=0)
-    close: float = Field(default=-1.5, lt=0)
+    open: float = Field(default=1.5, gt=0, description="reach: open")
+    close: float = Field(default=-1.5, lt=0, description="pick and prePlace: squeeze")
+    release: float = Field(default=0.3, gt=0, description="place: open under cube A")
 
 
 def _default_controller() -> ControllerConfig:
@@ -265,7 +270,9 @@ def gripper_bounds(
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Per-alternative control bounds (nu,): arm free, fingers pinned to the action's command."""
     c = cfg.controller
-    if action in GRIPPER_OPEN_ACTIONS:
+    if action == "place":
+        f = cfg.gripper.release
+    elif action in GRIPPER_OPEN_ACTIONS:
         f = cfg.gripper.open
     elif action in GRIPPER_CLOSED_ACTIONS:
         f = cfg.gripper.close
