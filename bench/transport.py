@@ -61,7 +61,9 @@ SAMPLES = {
                 "dyn_vel": np.zeros(2)},
     ),
     "command": lambda: Command(robot="robot0", episode=1, ctrl=np.zeros(3), for_sim_time=0.0),
-    "observation": lambda: Observation(robot="robot0", episode=1, values={"goal": 1}),
+    "observation": lambda: Observation(
+        robot="robot0", episode=1, values={"goal": 1}, extras={"goal": np.zeros(2)}
+    ),
     "plan": lambda: Plan(
         robot="robot0", episode=1, status="action",
         alternatives=[PlanAlternative(action=a, params={"obj": "box", "goal": [1.0, 2.0]}, cost=a)

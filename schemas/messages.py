@@ -155,11 +155,22 @@ class Command(Message):
 
 
 class Observation(Message):
-    """Symbolic observations from the observer, e.g. ``{"goal": 0, "reach": 1}``."""
+    """Symbolic observations from the observer, e.g. ``{"goal": 0, "reach": 1}``.
+
+    Attributes:
+        robot: robot namespace.
+        episode: episode of the observed State.
+        values: ``{factor: observation index}``.
+        extras: the observed State's extras that the planner's actions take as
+            parameters, e.g. push-pull's ``goal`` ``(2,)`` m (empty for a
+            scenario whose actions need none, e.g. pick-place), so that the
+            planner need not receive the States.
+    """
 
     robot: Name
     episode: int = Field(ge=0)
     values: dict[Name, int]
+    extras: _NamedArrays = Field(default_factory=dict)
 
 
 class PlanAlternative(BaseModel):

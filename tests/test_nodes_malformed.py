@@ -67,7 +67,9 @@ GOOD = {
     KEYS.cmd: Command(robot="r1", episode=1, ctrl=[0.0, 0.0, 0.0], for_sim_time=0.0),
     KEYS.disturbance: Disturbance(robot="r1", kind="stop_obstacle", target="dyn_obstacle"),
     KEYS.state: STATE,
-    KEYS.observation: Observation(robot="r1", episode=1, values={"goal": 1}),
+    KEYS.observation: Observation(
+        robot="r1", episode=1, values={"goal": 1}, extras={"goal": np.zeros(2)}
+    ),
     KEYS.bridge_reset: ResetRequest(scenario="push-pull", case="middle-corner"),
     KEYS.planner_state: InfoRequest(),
     KEYS.disturbance_inject: Disturbance(robot="r1", kind="stop_obstacle", target="dyn_obstacle"),
@@ -77,8 +79,11 @@ SEMANTIC = {
     KEYS.cmd: [Command(robot="r1", episode=1, ctrl=[0.0, 0.0], for_sim_time=0.0)],
     KEYS.state: [STATE.model_copy(update={"qpos": np.zeros(4), "extras": {}})],
     KEYS.observation: [
-        Observation(robot="r1", episode=1, values={"nope": 0}),
-        Observation(robot="r1", episode=1, values={"goal": 7}),
+        Observation(robot="r1", episode=1, values={"nope": 0}, extras={"goal": np.zeros(2)}),
+        Observation(robot="r1", episode=1, values={"goal": 7}, extras={"goal": np.zeros(2)}),
+        # push-pull's planner takes the goal from the observation: none, or not (2,)
+        Observation(robot="r1", episode=1, values={"goal": 1}),
+        Observation(robot="r1", episode=1, values={"goal": 1}, extras={"goal": np.zeros(3)}),
     ],
 }
 
@@ -113,7 +118,7 @@ def test_nodes_reject_count_and_keep_working() -> None:
         listeners = {
             KEYS.cmd: [bridge],
             KEYS.disturbance: [bridge],
-            KEYS.state: [observer, aip, dist],
+            KEYS.state: [observer, dist],  # not the AIP: its goal comes in the observations
             KEYS.observation: [aip, dist],
         }
         queryables = {
@@ -124,7 +129,7 @@ def test_nodes_reject_count_and_keep_working() -> None:
         #: who refuses the content-level (valid but wrong) messages of each key
         semantic_refusers = {
             KEYS.cmd: [bridge],
-            KEYS.state: [observer, aip],
+            KEYS.state: [observer],
             KEYS.observation: [aip],
         }
         count: dict[tuple[str, str], int] = {}

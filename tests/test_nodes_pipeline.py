@@ -136,6 +136,9 @@ def test_aip_plans_push_pull_then_idle_success(rig: Rig) -> None:
     assert [a.action for a in plan.alternatives] == ["push", "pull"]
     assert [a.cost for a in plan.alternatives] == ["push", "pull"]
     assert plan.alternatives[0].params == {"obj": "box", "goal": [-3.75, -3.75]}
+    # the goal came in the observations (the observer passes it on): the AIP takes no State
+    assert rig.observations[0].extras["goal"].tolist() == [-3.75, -3.75]
+    assert aip.bus.stats.get(KEYS.state).received == 0
     # 1 Hz of sim time: sim time advances with the hold controller, the plan repeats
     assert wait_for(lambda: len(rig.plans) >= 2, timeout=5.0)
     assert rig.plans[1].sim_time - rig.plans[0].sim_time == pytest.approx(1.0, abs=0.05)
@@ -263,3 +266,25 @@ def test_disturbance_node_subscribes_what_its_script_reads(
     finally:
         dist.shutdown()
         test.close()
+
+
+def test_aip_replans_at_once_when_the_observed_goal_moves(rig: Rig) -> None:
+    aip = rig.add(AipNode(rig.bus("aip"), robot="r1", health_period=0, owns_bus=True))
+
+    def observe(t: float, goal: list[float]) -> None:
+        rig.test.publish(
+            KEYS.observation,
+            Observation(
+                robot="r1", episode=1, sim_time=t, values={"goal": 1}, extras={"goal": goal}
+            ),
+        )
+
+    observe(0.0, [1.0, 2.0])
+    assert wait_for(lambda: len(rig.plans) == 1)
+    observe(0.04, [1.0, 2.0])  # within the planner period, same goal: no new plan
+    observe(0.08, [-1.0, 0.5])  # the goal moved: planned at once
+    assert wait_for(lambda: len(rig.plans) == 2)
+    assert rig.plans[0].alternatives[0].params["goal"] == [1.0, 2.0]
+    assert rig.plans[1].sim_time == pytest.approx(0.08)
+    assert rig.plans[1].alternatives[0].params["goal"] == [-1.0, 0.5]
+    assert isinstance(aip, AipNode) and aip.planned == 2

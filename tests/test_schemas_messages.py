@@ -53,6 +53,9 @@ def sample_messages() -> list[Message]:
         ),
         Command(**header, robot="r1", episode=3, ctrl=np.array([0.5, -3.0]), for_sim_time=1.2),
         Observation(**header, robot="r1", episode=3, values={"goal": 0, "reach": 1}),
+        Observation(
+            **header, robot="r1", episode=3, values={"goal": 1}, extras={"goal": [-3.75, 3.75]}
+        ),
         Plan(**header, robot="r1", episode=3, status="action", alternatives=[ALT_PUSH, ALT_PULL]),
         Disturbance(**header, robot="r1", kind="move_object", target="box", pose=np.ones(7)),
         ResetRequest(

@@ -2,9 +2,8 @@
 
 Keys (robot namespace ``m3p2i/<robot>/``):
 
-- subscribes :class:`Observation` on ``observation`` and, for a scenario
-  whose actions need the goal (push-pull), :class:`State` on ``state``
-  (latest only; only its ``extras["goal"]`` (2,) m is used);
+- subscribes :class:`Observation` on ``observation`` (and nothing else: the
+  goal comes in the observation's ``extras``);
 - publishes :class:`Plan` on ``plan`` every time the planner ran (1 Hz of sim
   time, and at once when the observation changes; see :class:`PlannerClock`)
   and, with ``every_observation``, the current plan again for every other
@@ -12,14 +11,16 @@ Keys (robot namespace ``m3p2i/<robot>/``):
 - answers ``planner/state`` (:class:`InfoRequest` -> :class:`PlannerState`).
 
 The goal: the push-pull actions ``push(obj, goal)`` / ``pull(obj, goal)`` need
-the goal position. The node takes it from the newest State of the
-observation's episode. An observation that arrives before any State of its
-episode is kept (the newest one only) and planned as soon as that State
-comes; a goal that changes within an episode forces a new plan at once.
+the goal position. The observer passes it on from the State in
+``Observation.extras["goal"]`` (2,) m, so the node never receives a State (a
+State costs its receiver 0.3-0.5 ms of CPU per control step, on the cores
+the controller's rollouts need). A goal that changes within an episode
+forces a new plan at once.
 
 A new episode in an observation resets the agent's beliefs and the clock.
-Observations of another robot, or with unknown factors or out-of-range values,
-are counted as rejected on the observation key and leave the beliefs as they were.
+Observations of another robot, with unknown factors or out-of-range values,
+or -- for a scenario that needs it -- without a finite ``(2,)`` goal, are
+counted as rejected on the observation key and leave the beliefs as they were.
 
 Plan alternatives: ``PlanAlternative(action, params={"obj": "box", "goal":
 [x, y]}, cost=action)``, best first. Pick-place needs no goal (the cubes'
@@ -47,7 +48,6 @@ from ...schemas.messages import (
     PlanAlternative,
     PlannerState,
     PlanStatus,
-    State,
 )
 from ...schemas.messages import ParamValue as WireParam
 from ..plan_sources_pick_place import pick_place_interface
@@ -110,7 +110,7 @@ class ScenarioPlanning:
     Attributes:
         interface: plan interface factory, given the goal getter (m).
         needs_goal: whether the actions take the goal from ``extras["goal"]``
-            of the States (then an observation waits for a State of its episode).
+            of the Observations (then an observation without one is rejected).
     """
 
     interface: Callable[[GoalFn], PlanInterface]
@@ -178,8 +178,7 @@ class AipNode(Service):
         )
         self.needs_goal = planning.needs_goal
         self._episode: int | None = None
-        self._goals: dict[int, np.ndarray] = {}
-        self._pending: Observation | None = None
+        self._goal: np.ndarray | None = None
         self._pub: Publisher[Plan] | None = None
         self._alternatives: list[PlanAlternative] = []
         self._status: PlanStatus = "idle_fail"
@@ -192,40 +191,13 @@ class AipNode(Service):
     def setup(self) -> None:
         """Declare the Plan publisher, the subscriptions and the planner/state queryable."""
         self._pub = self.bus.publisher(self.keys.plan, Plan)
-        if self.needs_goal:
-            self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
         self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
         self.bus.queryable(self.keys.planner_state, InfoRequest, PlannerState, self._on_info)
 
     # -- goal -----------------------------------------------------------------------
     def _goal_list(self) -> list[float]:
-        assert self._episode is not None
-        goal = self._goals[self._episode]
-        return [round(float(goal[0]), 4), round(float(goal[1]), 4)]
-
-    def _on_state(self, state: State) -> None:
-        if state.robot != self.keys.robot:
-            self.bus.stats.add(self.keys.state, "rejected")
-            return
-        goal = state.extras.get("goal")
-        if goal is None or goal.shape not in ((2,), (3,)):
-            self.bus.stats.add(self.keys.state, "rejected")
-            self.log.warning("state without a (2,) extras['goal']: ignored")
-            return
-        with self._lock:
-            old = self._goals.get(state.episode)
-            self._goals[state.episode] = np.array(goal[:2], dtype=np.float64)
-            for episode in [e for e in self._goals if e < state.episode - 1]:
-                del self._goals[episode]
-            if old is not None and not np.array_equal(old, goal[:2]):
-                self.log.info(
-                    "goal changed to %s in episode %d: replanning", goal[:2], state.episode
-                )
-                self.planner.clock.reset()
-            pending = self._pending
-            if pending is not None and pending.episode == state.episode:
-                self._pending = None
-                self._plan(pending)
+        assert self._goal is not None
+        return [round(float(self._goal[0]), 4), round(float(self._goal[1]), 4)]
 
     # -- planning -------------------------------------------------------------------
     def _reject(self, reason: str) -> None:
@@ -242,20 +214,29 @@ class AipNode(Service):
         except ObservationError as exc:
             self._reject(str(exc))
             return
+        goal = obs.extras.get("goal") if self.needs_goal else None
+        if self.needs_goal and (goal is None or goal.shape != (2,)):
+            shape = None if goal is None else goal.shape
+            self._reject(f"observation without a (2,) extras['goal'] (got {shape})")
+            return
         with self._lock:
-            if self.needs_goal and obs.episode not in self._goals:
-                self._pending = obs
-                return
-            self._plan(obs)
+            self._plan(obs, goal)
 
-    def _plan(self, obs: Observation) -> None:
-        """Run the planner on ``obs`` if due and publish the Plan (lock held)."""
+    def _plan(self, obs: Observation, goal: np.ndarray | None) -> None:
+        """Run the planner on ``obs`` (``goal``: its (2,) goal) if due; publish the Plan.
+
+        Called with the lock held.
+        """
         if obs.episode != self._episode:
             if self._episode is not None:
                 self.log.info("episode %d: beliefs reset", obs.episode)
             self._episode = obs.episode
             self.planner.agent.reset()
             self.planner.clock.reset()
+        elif goal is not None and self._goal is not None and not np.array_equal(goal, self._goal):
+            self.log.info("goal changed to %s in episode %d: replanning", goal, obs.episode)
+            self.planner.clock.reset()
+        self._goal = goal
         t0 = time.perf_counter()
         plan = self.planner.step(obs.sim_time, obs.values)
         if plan is None:

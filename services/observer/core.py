@@ -2,8 +2,11 @@
 
 A state observer reads a :class:`~m3p2i_aip.schemas.messages.State` and returns
 the scenario's symbolic observation (``{factor: index}``), or raises
-:class:`StateObservationError` for a state it cannot interpret. Scenarios
-register a factory in :data:`STATE_OBSERVERS`; unknown names fail loudly.
+:class:`StateObservationError` for a state it cannot interpret; its
+``planner_extras`` are the continuous values the planner's actions take as
+parameters (push-pull: the goal), carried in the Observation so that the
+planner does not receive the States. Scenarios register a factory in
+:data:`STATE_OBSERVERS`; unknown names fail loudly.
 """
 
 from __future__ import annotations
@@ -56,12 +59,17 @@ class StateObserver(Protocol):
         """``{factor: observation index}``; raises :class:`StateObservationError`."""
         ...
 
+    def planner_extras(self, state: State) -> dict[str, np.ndarray]:
+        """The extras of ``state`` (already observed) the planner needs, e.g. ``goal`` (2,) m."""
+        ...
+
 
 class PushPullStateObserver:
     """o^(goal) from the box pose in ``qpos[2:9]`` and the goal in ``extras["goal"]``.
 
     ``{"goal": 0}`` when the box is within ``delta`` m of the goal and its
-    orientation error is within ``ori_threshold``, else ``{"goal": 1}``.
+    orientation error is within ``ori_threshold``, else ``{"goal": 1}``. The
+    goal's ``(2,)`` position is passed on to the planner (``planner_extras``).
     """
 
     def __init__(self, config: ObserverConfig) -> None:
@@ -83,6 +91,10 @@ class PushPullStateObserver:
             raise StateObservationError("box quaternion qpos[5:9] is zero")
         errors = goal_errors(state.qpos[2:5], quat / np.linalg.norm(quat), goal[:2])
         return observe_goal(errors, self.config)
+
+    def planner_extras(self, state: State) -> dict[str, np.ndarray]:
+        """``{"goal": (2,)}`` m, for the actions ``push(obj, goal)`` / ``pull(obj, goal)``."""
+        return {"goal": state.extras["goal"][:2]}
 
 
 def _pick_place(config: ObserverConfig) -> StateObserver:

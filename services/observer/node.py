@@ -3,8 +3,10 @@
 Subscribes :class:`State` on ``m3p2i/<robot>/state`` (latest only: a slow
 observer skips states rather than lagging) and publishes :class:`Observation`
 on ``m3p2i/<robot>/observation`` with the state's ``sim_time`` and
-``episode``. A state it cannot interpret (another robot or scenario, wrong
-shapes, no goal) is counted as rejected on the state key and skipped.
+``episode`` and, in ``extras``, what the planner's actions take from the
+state (push-pull: ``goal`` (2,) m; see ``StateObserver.planner_extras``). A
+state it cannot interpret (another robot or scenario, wrong shapes, no goal)
+is counted as rejected on the state key and skipped.
 """
 
 from __future__ import annotations
@@ -88,6 +90,7 @@ class ObserverNode(Service):
             robot=self.keys.robot,
             episode=state.episode,
             values=values,
+            extras=self.observer.planner_extras(state),
         )
         self._pub.put(obs)
         self.published += 1

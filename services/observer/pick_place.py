@@ -60,3 +60,7 @@ class PickPlaceStateObserver:
                 raise StateObservationError(f"extras[{name!r}] is a zero quaternion")
             sensors[name] = value
         return observe(sensors, self.thresholds)
+
+    def planner_extras(self, state: State) -> dict[str, np.ndarray]:
+        """None: the pick-place actions take no parameters from the State."""
+        return {}
