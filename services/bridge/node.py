@@ -4,7 +4,10 @@ Keys (robot namespace ``m3p2i/<robot>/``):
 
 - publishes :class:`State` on ``state`` (qpos, qvel and the bridge's extras,
   e.g. ``goal`` (2,), ``box_pose`` (7,), ``dyn_pos`` (2,), ``dyn_vel`` (2,));
-- subscribes :class:`Command` on ``cmd`` and :class:`Disturbance` on ``disturbance``;
+- subscribes :class:`Command` on ``cmd`` (handled on the transport's thread:
+  the handler checks the command, stores it and wakes the clock thread, which
+  applies it; see :meth:`~m3p2i_aip.services.runtime.Bus.subscribe`) and
+  :class:`Disturbance` on ``disturbance``;
 - answers ``bridge/reset`` (:class:`ResetRequest` -> :class:`ResetReply`).
 
 Nothing is published before the first successful reset (or the ``autostart``
@@ -140,7 +143,11 @@ class BridgeNode(Service):
             raise ValueError(
                 f"clock 'lockstep' needs a simulated robot, not {type(bridge).__name__}"
             )
+        # _cond guards the world and the episode; _cmd_came (its own lock, taken
+        # after _cond when both are) guards the command slot, so that the command
+        # handler, on the transport's thread, never waits for a world step
         self._cond = threading.Condition()
+        self._cmd_came = threading.Condition()
         self._episode = 0
         self._cmd: Command | None = None
         self._cmd_received = 0.0
@@ -164,7 +171,9 @@ class BridgeNode(Service):
         """Declare the State publisher, the Command/Disturbance subscriptions, the reset
         queryable; make the autostart reset; start the clock thread."""
         self._state_pub = self.bus.publisher(self.keys.state, State)
-        self.bus.subscribe(self.keys.cmd, Command, self._on_command, queue_size=8)
+        # the handler only stores the command and wakes the clock thread: on the
+        # transport's thread, one thread hand-off less per control step
+        self.bus.subscribe(self.keys.cmd, Command, self._on_command, on_transport_thread=True)
         self.bus.subscribe(self.keys.disturbance, Disturbance, self._on_disturbance)
         self.bus.queryable(self.keys.bridge_reset, ResetRequest, ResetReply, self._on_reset)
         auto = self.config.autostart
@@ -182,6 +191,8 @@ class BridgeNode(Service):
         """Stop the clock thread and hold the robot."""
         with self._cond:
             self._cond.notify_all()
+        with self._cmd_came:
+            self._cmd_came.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         with self._cond:
@@ -202,13 +213,13 @@ class BridgeNode(Service):
         except BridgeError as exc:
             self._reject(self.keys.cmd, str(exc))
             return
-        with self._cond:
+        with self._cmd_came:
             if cmd.episode != self._episode or self._episode == 0:
                 self.bus.stats.add(self.keys.cmd, "dropped")
                 return
             self._cmd = cmd
             self._cmd_received = time.monotonic()
-            self._cond.notify_all()
+            self._cmd_came.notify_all()
 
     def _on_disturbance(self, disturbance: Disturbance) -> None:
         key = self.keys.disturbance
@@ -239,8 +250,10 @@ class BridgeNode(Service):
                 return ResetReply(
                     ok=False, error=f"{type(exc).__name__}: {exc}", episode=self._episode
                 )
-            self._episode = episode
-            self._cmd = None
+            with self._cmd_came:
+                self._episode = episode
+                self._cmd = None
+                self._cmd_came.notify_all()
             self.holding = True
             self._cond.notify_all()
         self.log.info("reset: episode %d (%s, seed %d)", episode, request.case, request.seed)
@@ -290,8 +303,9 @@ class BridgeNode(Service):
                     self._cond.wait(0.1)
                     next_tick = time.monotonic()
                     continue
-                cmd = self._cmd
-                fresh = cmd is not None and time.monotonic() - self._cmd_received <= timeout
+                with self._cmd_came:
+                    cmd, received = self._cmd, self._cmd_received
+                fresh = cmd is not None and time.monotonic() - received <= timeout
                 if fresh and cmd is not None:
                     self.bridge.apply_command(cmd.ctrl)
                     if self.holding:
@@ -314,6 +328,7 @@ class BridgeNode(Service):
                 self.stop_event.wait(delay)
 
     def _matching(self, episode: int, sim_time: float) -> Command | None:
+        """The stored command if it is for ``episode`` at ``sim_time`` (``_cmd_came`` held)."""
         cmd = self._cmd
         if (
             cmd is not None
@@ -322,6 +337,22 @@ class BridgeNode(Service):
         ):
             return cmd
         return None
+
+    def _await_command(self, episode: int, sim_time: float) -> Command | None:
+        """Wait up to ``lockstep_wait`` s for the command of (``episode``, ``sim_time``).
+
+        ``None`` on timeout, stop or a reset (the world's lock is not held meanwhile).
+        """
+        deadline = time.monotonic() + self.config.lockstep_wait
+        with self._cmd_came:
+            while True:
+                cmd = self._matching(episode, sim_time)
+                if cmd is not None or self.stop_event.is_set() or self._episode != episode:
+                    return cmd
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._cmd_came.wait(min(remaining, 0.1))
 
     def _lockstep_loop(self) -> None:
         cfg = self.config
@@ -332,20 +363,16 @@ class BridgeNode(Service):
                     continue
                 episode = self._episode
                 sim_time = self._publish_state()
-                deadline = time.monotonic() + cfg.lockstep_wait
-                cmd = self._matching(episode, sim_time)
-                while cmd is None and not self.stop_event.is_set() and self._episode == episode:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    self._cond.wait(min(remaining, 0.1))
-                    cmd = self._matching(episode, sim_time)
+            cmd = self._await_command(episode, sim_time)
+            with self._cond:
                 if self.stop_event.is_set() or self._episode != episode:
                     continue
                 if cmd is not None:
                     self.bridge.apply_command(cmd.ctrl)
                     self.bridge.advance(cfg.control_period)
-                    self._cmd = None
+                    with self._cmd_came:
+                        if self._cmd is cmd:
+                            self._cmd = None
                     self.holding = False
                     self.steps += 1
                 elif cfg.lockstep_on_timeout == "hold-step":
