@@ -12,7 +12,7 @@ import argparse
 import threading
 from collections.abc import Callable
 
-from ..cli.stack import Stack, child_command, run_episode, wait_for_tokens
+from ..cli.stack import Stack, child_command, local_peer_settings, run_episode, wait_for_tokens
 from ..schemas import keys
 from ..schemas.messages import Observation, Plan, PlanAlternative, State
 from ..services.loop import EpisodeResult
@@ -46,9 +46,7 @@ class StackRunner:
             self.stack.spawn(
                 name, child_command(name, ep, robot, [*extra, "--log-level", "WARNING"])
             )
-        self.bus = open_bus(
-            BusSettings(mode="client", connect=[ep], robot=robot, service_id="bench")
-        )
+        self.bus = open_bus(local_peer_settings(ep, robot, "bench"))
         self._wait(
             {self.rk.liveliness(s, "0") for s in ("bridge", "observer", "m3p2i", "disturbance")}
         )

@@ -4,9 +4,10 @@ The router runs inside this process, listening on ``--listen`` (default
 tcp/127.0.0.1:7447, multicast off); every service is a child process
 (``m3p2i serve <service> --mode client --connect <endpoint>``), so the stack
 on one machine is the same set of processes as in containers or across
-hosts. This process then acts as a client: it resets the bridge for each
-episode, follows states and observations, prints a status line and, with
-``--until-done``, exits after one episode with its result. Every child is
+hosts. This process then joins as a local peer too (see
+:func:`local_peer_settings`): it resets the bridge for each episode, follows
+states and observations, prints a status line and, with ``--until-done``,
+exits after one episode with its result. Every child is
 stopped on exit, Ctrl-C or SIGTERM.
 
 Scenarios: ``push-pull`` and ``pick-place``; what differs between them (cases,
@@ -121,6 +122,24 @@ def _peer_flags(endpoint: str) -> list[str]:
     (a robot's bridge, ``zenoh-cli``) still reach everything through the router.
     """
     return ["--mode", "peer", "--connect", endpoint, "--listen", LOCAL_PEER_LISTEN]
+
+
+def local_peer_settings(endpoint: str, robot: str, service_id: str) -> BusSettings:
+    """Bus settings of a session in the router's own process (``m3p2i up``, benchmarks).
+
+    A peer like the local children (see :func:`_peer_flags`): they send it the
+    States, Observations, Plans and Commands it follows directly, instead of
+    through the router, which as a client's only link would receive and
+    forward each of them again (its CPU, in this process, at the start of
+    every control step, when the controller's rollouts need the cores).
+    """
+    return BusSettings(
+        mode="peer",
+        connect=[endpoint],
+        listen=[LOCAL_PEER_LISTEN],
+        robot=robot,
+        service_id=service_id,
+    )
 
 
 def child_command(service: str, endpoint: str, robot: str, extra: Sequence[str]) -> list[str]:
@@ -504,10 +523,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             for name, cmd in _children(args, view):
                 if name not in args.skip:
                     stack.spawn(name, cmd)
-            client = BusSettings(
-                mode="client", connect=[args.listen], robot=args.robot, service_id="up"
-            )
-            with open_bus(client) as bus:
+            with open_bus(local_peer_settings(args.listen, args.robot, "up")) as bus:
                 _wait_for_services(bus, args, stack)
                 if not args.quiet:
                     print(
