@@ -64,9 +64,9 @@ def to_markdown(rows: list[dict[str, Any]]) -> str:
         "Ours: MuJoCo, in-process, mean (std) over the trials; position error (m) of cube A",
         "against the on-top-of-B position after release; time (sim s) over the successes.",
         "Paper: IsaacGym, 50 trials per cell (ours = M3P2I + AIP, RL = IsaacGym cube stacking).",
-        "The stick sweeps the table (--stick)."
+        "The stick crosses the table once (--stick)."
         if any(r.get("stick_moving") for r in rows)
-        else "The stick stays parked (--stick sweeps it).",
+        else "The stick stays parked (--stick moves it across).",
         "",
         "| task | trials | success | pos error | time s | recoveries / disturbances "
         "| grasp top / side | stick hits | Hz | paper ours | paper RL |",

@@ -49,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     t2.add_argument("--cases", default="vanilla,reactive")
     t2.add_argument("--timeout", type=float, default=20.0)
     t2.add_argument("--threads", type=int, default=None)
-    t2.add_argument("--stick", action="store_true", help="sweep the stick across the table")
+    t2.add_argument("--stick", action="store_true", help="move the stick across the table once")
     t2.add_argument("--first-seed", type=int, default=0, help="seed of the first trial")
     sp = bsub.add_parser("speed", help="controller rate against the physical limit")
     sp.add_argument("--scenario", default="push-pull", help="push-pull|pick-place")

@@ -56,7 +56,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=int, default=None, help="rollout threads (default: all cores)")
     p.add_argument("--no-obstacle", action="store_true", help="keep the dynamic obstacle still")
     p.add_argument(
-        "--stick", action="store_true", help="pick-place: sweep the stick over the table"
+        "--stick", action="store_true", help="pick-place: move the stick across the table once"
     )
     p.add_argument("--json", type=Path, help="write the result as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

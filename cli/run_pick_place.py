@@ -27,7 +27,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="start jitter and disturbance seed")
     p.add_argument("--timeout", type=float, default=20.0, help="sim seconds")
     p.add_argument("--threads", type=int, default=None, help="rollout threads (default: all cores)")
-    p.add_argument("--stick", action="store_true", help="sweep the stick over the table")
+    p.add_argument("--stick", action="store_true", help="move the stick across the table once")
     p.add_argument("--json", type=Path, help="write the result as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 

@@ -34,7 +34,7 @@ class StartConfig:
 
     arm_q: (7,) arm joint angles (rad); fingers: (2,) finger openings (m);
     cube_a / cube_b: (7,) free-joint qpos, position (3,) then quaternion (4,);
-    stick_moving: whether the stick sweeps (``stick_state``) or stays parked.
+    stick_moving: whether the stick crosses the workspace (``stick_state``) or stays parked.
     """
 
     case: str

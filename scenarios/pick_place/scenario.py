@@ -299,7 +299,7 @@ class PickPlaceScenario:
 
     def start(self, case: str, seed: int | None, stick_moving: bool = False) -> StartConfig:
         """The start configuration of ``case`` (``reactive`` starts as ``vanilla``);
-        ``stick_moving`` sweeps the stick across the table (``stick_state``)."""
+        ``stick_moving`` moves the stick across the table (``stick_state``)."""
         if case not in CASES:
             raise ValueError(f"unknown pick-place case {case!r}; known: {', '.join(CASES)}")
         base = "vanilla" if case == "reactive" else case
