@@ -174,3 +174,15 @@ def test_seeded_reactive_episode_recovers_from_all_three_disturbances(
     assert [e["name"] for e in r.disturbances] == list(DISTURBANCES)
     assert r.recoveries == 3
     assert r.pos_error < 0.0075
+
+
+def test_seeded_episode_lets_the_crossing_stick_pass(scenario: PickPlaceScenario) -> None:
+    # seed 5 with the stick crossing the workspace: the arm waits over its path and
+    # stacks the cube after it passed (9.6 s sim); the stick is never touched
+    start = scenario.start("vanilla", 5, stick_moving=True)
+    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=5, timeout=14.0)
+    assert r.success, r.to_json()
+    assert r.collisions == 0
+    cfg = scenario.cfg.scene
+    passed_cube_a = (start.cube_a[1] - cfg.stick_y_range[0]) / cfg.stick_speed
+    assert r.time > passed_cube_a  # the stick crossed cube A's place during the episode
