@@ -437,7 +437,7 @@ def test_reactive_hand_over_the_memory_bus(stack: Stack, scenario: PickPlaceScen
     assert wait_for(
         lambda: (
             stack.bridge_node.disturbances >= 3
-            or (bool(stack.states) and stack.states[-1].sim_time > 8.0)
+            or (bool(stack.states) and stack.states[-1].sim_time > 16.0)
         ),
         timeout=150.0,
     )

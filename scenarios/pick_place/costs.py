@@ -23,7 +23,10 @@ reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
   the fingers close (otherwise the arm noise is free to drag it away).
 - prePlace = w_dist |p_A - P| + w_ori phi(A, B) + w_hold l
   + w_lift a max(P_z + hover - z_A, 0), with the pre-place point
-  P = p_B + preplace_height z and the paper's symmetric phi; the gripper
+  P = p_B + preplace_height z and the paper's symmetric phi (w_ori 25, the
+  reference's 15 left a cube turned by phi 0.025-0.03 hovering at the
+  orientation gate below while the arm wound joints 1 and 3 by 2 rad: phi
+  is quadratic in the angle, so its pull near 0 is weak); the gripper
   term (ours) keeps the cube squeezed while it is carried; the lift term
   (ours, a = horizontal distance to P over ``preplace_near``, clipped to 1)
   carries cube A over cube B instead of along the straight line that
@@ -121,7 +124,9 @@ class CostWeights(BaseModel):
     pick_reach: float = Field(default=30.0, ge=0)
     pick_still: float = Field(default=5.0, ge=0, description="weight of ee speed while closing")
     preplace_dist: float = Field(default=20.0, ge=0)
-    preplace_ori: float = Field(default=15.0, ge=0)
+    preplace_ori: float = Field(
+        default=25.0, ge=0, description="weight of phi(A, B) (reference 15)"
+    )
     preplace_hold: float = Field(default=5.0, ge=0)
     preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
     preplace_lift: float = Field(default=30.0, ge=0)
