@@ -64,7 +64,7 @@ def test_table2_smoke(tmp_path, capsys):
         "time_mean", "time_std", "recoveries",
     }  # fmt: skip
     assert row["task"] == "vanilla" and row["trials"] == 1
-    assert row["success_rate"] == 1.0  # seed 1 stacks the cube in 3.4 s sim
+    assert row["success_rate"] == 1.0  # seed 1 stacks the cube in 3.2 s sim
     assert row["pos_error_mean"] < 0.01
     assert "| vanilla | 1 |" in (tmp_path / "results.md").read_text()
     assert "vanilla  trial  1: ok" in capsys.readouterr().out

@@ -150,7 +150,7 @@ def test_cli_rejects_bad_input() -> None:
 
 
 def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
-    # seed 1: a Table II vanilla trial, 3.4 s sim
+    # seed 1: a Table II vanilla trial, 3.2 s sim
     start = scenario.start("vanilla", 1)
     r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=1, timeout=15.0)
     assert r.success, r.to_json()
@@ -168,7 +168,7 @@ def test_seeded_vanilla_episode_succeeds(scenario: PickPlaceScenario) -> None:
 def test_seeded_reactive_episode_recovers_from_all_three_disturbances(
     scenario: PickPlaceScenario,
 ) -> None:
-    # seed 9: cube A moved while reached, taken from the gripper, cube B moved (4.9 s sim)
+    # seed 9: cube A moved while reached, taken from the gripper, cube B moved (5.9 s sim)
     r = run_pick_place(scenario, scenario.start("reactive", 9), PickPlaceAipSource(), seed=9)
     assert r.success, r.to_json()
     assert [e["name"] for e in r.disturbances] == list(DISTURBANCES)
