@@ -62,8 +62,13 @@ from .scene import (
 
 NAME = "pick-place"
 CASES: tuple[str, ...] = ("vanilla", "reactive", "shelf", "table")
-GRIPPER_OPEN_ACTIONS = frozenset({"reach", "place"})
-GRIPPER_CLOSED_ACTIONS = frozenset({"pick", "prePlace"})
+#: The ``GripperCommands`` field each action pins the fingers to.
+GRIPPER_COMMANDS: dict[str, str] = {
+    "reach": "open",
+    "pick": "close",
+    "prePlace": "close",
+    "place": "release",
+}
 
 
 class GripperCommands(BaseModel):
@@ -270,14 +275,9 @@ def gripper_bounds(
 ) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Per-alternative control bounds (nu,): arm free, fingers pinned to the action's command."""
     c = cfg.controller
-    if action == "place":
-        f = cfg.gripper.release
-    elif action in GRIPPER_OPEN_ACTIONS:
-        f = cfg.gripper.open
-    elif action in GRIPPER_CLOSED_ACTIONS:
-        f = cfg.gripper.close
-    else:
+    if action not in GRIPPER_COMMANDS:
         raise KeyError(f"unknown pick-place action {action!r}")
+    f = float(getattr(cfg.gripper, GRIPPER_COMMANDS[action]))
     lo = tuple(c.u_min[:7]) + (f, f)
     hi = tuple(c.u_max[:7]) + (f, f)
     return lo, hi
