@@ -58,21 +58,28 @@ class Rig:
         self.nodes.append(node)
         return node
 
-    def hold_controller(self) -> None:
-        """Answer every state with a zero command, so lockstep sim time advances."""
+    def hold_controller(self, after_observation: bool = False) -> None:
+        """Answer every state with a zero command, so lockstep sim time advances.
 
-        def answer(state: State) -> None:
+        ``after_observation``: answer each state's observation instead, so that the
+        observer sees every state (its latest-only State mailbox drops none).
+        """
+
+        def answer(msg: State | Observation) -> None:
             self.test.publish(
                 KEYS.cmd,
                 Command(
                     robot="r1",
-                    episode=state.episode,
+                    episode=msg.episode,
                     ctrl=[0.0, 0.0, 0.0],
-                    for_sim_time=state.sim_time,
+                    for_sim_time=msg.sim_time,
                 ),
             )
 
-        self.test.subscribe(KEYS.state, State, answer, latest_only=True)
+        if after_observation:
+            self.test.subscribe(KEYS.observation, Observation, answer, latest_only=True)
+        else:
+            self.test.subscribe(KEYS.state, State, answer, latest_only=True)
 
     def reset(self, **update: object) -> ResetReply:
         request = ResetRequest(scenario="push-pull", case="middle-corner", seed=0).model_copy(
@@ -128,7 +135,7 @@ def test_aip_plans_push_pull_then_idle_success(rig: Rig) -> None:
     bridge(rig)
     rig.add(ObserverNode(rig.bus("obs"), robot="r1", health_period=0, owns_bus=True))
     aip = rig.add(AipNode(rig.bus("aip"), robot="r1", health_period=0, owns_bus=True))
-    rig.hold_controller()
+    rig.hold_controller(after_observation=True)  # every state observed: 1 Hz exactly
     assert rig.reset(goal_pose=GOAL).ok
     assert wait_for(lambda: bool(rig.plans))
     plan = rig.plans[0]
