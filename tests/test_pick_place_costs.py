@@ -136,11 +136,15 @@ def test_reach_prefers_the_cube_and_the_requested_tilt() -> None:
     assert top[0, 0] == pytest.approx(0.0, abs=1e-9)
     assert top[1, 0] == pytest.approx(w.reach * math.hypot(0.1, 1.2 - 1.025 - w.reach_offset))
     assert top[2, 0] == pytest.approx(w.tilt)
-    side_cost = no_collision("reach", grasp="side")(traj(near, side), EnvState())
+    # the side grasp's gripper axis 60 degrees from the vertical (|cos| = side_psi 0.5)
+    tilted_z = (math.sin(math.acos(w.side_psi)), 0.0, -w.side_psi)
+    tilted = state(ee=(0.0, 0.0, 1.025 + w.reach_offset), ee_z=tilted_z)
+    side_cost = no_collision("reach", grasp="side")(traj(near, tilted, side), EnvState())
     assert side_cost[1, 0] == pytest.approx(0.0, abs=1e-9)
-    assert side_cost[0, 0] == pytest.approx(w.tilt)
-    mid = no_collision("reach", psi=0.5)(traj(near), EnvState())
-    assert mid[0, 0] == pytest.approx(0.5 * w.tilt)
+    assert side_cost[0, 0] == pytest.approx((1 - w.side_psi) * w.tilt)
+    assert side_cost[2, 0] == pytest.approx(w.side_psi * w.tilt)
+    flat = no_collision("reach", psi=0.0)(traj(near, side), EnvState())  # the paper's psi = 0
+    assert flat[0, 0] == pytest.approx(w.tilt) and flat[1, 0] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_pick_place_and_preplace() -> None:

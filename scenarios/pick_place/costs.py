@@ -86,6 +86,7 @@ from .geometry import (
     segment_segment_distance,
     symmetric_orientation_error,
 )
+from .obstacles import POINT_RADII, Box, clearance, clearance_points, column_clearance
 from .scene import (
     SENSOR_ARM_POINTS,
     SENSOR_CUBE_A_POS,
@@ -99,11 +100,12 @@ from .scene import (
     SENSOR_FINGER_RIGHT_POS,
     SceneConfig,
 )
+from .side_grasp import SideGrasp, SideGraspPlanner
 
 ENV_STICK_POS = "stick_pos"
 ENV_STICK_VEL = "stick_vel"
 ACTIONS: tuple[str, ...] = ("reach", "pick", "prePlace", "place")
-GRASPS: dict[str, float] = {"top": 1.0, "side": 0.0}
+GRASPS: tuple[str, ...] = ("top", "side")
 
 
 class CostWeights(BaseModel):
@@ -154,6 +156,29 @@ class CostWeights(BaseModel):
     hand_half_width: float = Field(default=0.085, ge=0, description="hand capsule half-length, m")
     hand_back: float = Field(default=0.0734, description="hand capsule behind the grasp point, m")
     hand_radius: float = Field(default=0.03, ge=0, description="hand capsule radius, m")
+    side_psi: float = Field(
+        default=0.5, ge=0, lt=1, description="|cos| of the side grasp's gripper axis to z_A"
+    )
+    side_standoff: float = Field(
+        default=0.16, gt=0, description="side pre-grasp distance back along the approach, m"
+    )
+    side_gate_near: float = Field(
+        default=0.03, gt=0, description="distance off the approach line to go via pre-grasp, m"
+    )
+    side_guide: float = Field(
+        default=1.0, ge=0, description="weight of the side joint-space guide, 1/rad^2"
+    )
+    side_guide_fade: float = Field(
+        default=0.05, gt=0, description="distance off the approach line for the full guide, m"
+    )
+    top_clearance: float = Field(
+        default=20.0, ge=0, description="weight of the top grasp's blocked-column cost-to-go"
+    )
+    top_clearance_radius: float = Field(default=0.05, ge=0, description="column radius, m")
+    top_clearance_scale: float = Field(default=0.03, gt=0, description="m")
+    top_clearance_heights: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25)
+    obstacle: float = Field(default=1.0, ge=0, description="weight of the shelf clearance")
+    obstacle_scale: float = Field(default=0.01, gt=0, description="m")
     table: float = Field(default=1.0, ge=0)
     table_scale: float = Field(default=0.01, gt=0)
     table_top: float = 1.0
@@ -203,28 +228,103 @@ def ee_speed(traj: Trajectory) -> Array:
     return np.asarray(np.concatenate([v[:, :1], v], axis=1))
 
 
-def reach_cost(traj: Trajectory, env: EnvState, psi: float, w: CostWeights) -> Array:
+def reach_cost(
+    traj: Trajectory, env: EnvState, psi: float, w: CostWeights, side: SideGrasp | None = None
+) -> Array:
     """C_reach(ee, A, psi), (K, T): distance to the reach target plus |tilt cosine - psi|,
     plus (ours) w_slow |v_ee| exp(-dist / slow_scale): arrive at rest, so that
-    the pick does not start with the hand still moving, and (ours, scaled by
-    psi: top grasps) psi w_hover a max(z_target + hover - z_ee, 0) with
-    a = xy distance over ``reach_near`` clipped to 1: come down only once
-    centred over the cube, or a finger pad lands on the cube's top."""
-    dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
+    the pick does not start with the hand still moving, and an approach rule.
+
+    Without ``side`` (the top grasp): psi w_hover a max(z_target + hover - z_ee, 0)
+    with a = xy distance over ``reach_near`` clipped to 1: come down only once
+    centred over the cube, or a finger pad lands on the cube's top. With a
+    planned side grasp (``side_grasp``) the distance runs through its
+    pre-grasp point instead (``side_approach``)."""
+    ee = traj.s(SENSOR_EE_POS)
+    target = _reach_target(traj, w)
+    offset = ee - target
+    dist = np.linalg.norm(offset, axis=-1)
     cube_axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT))
     cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), cube_axes[..., :, 2])
     slow = ee_speed(traj) * np.exp(-dist / w.reach_slow_scale)
-    ee = traj.s(SENSOR_EE_POS)
-    target = _reach_target(traj, w)
-    away = np.clip(np.linalg.norm(ee[..., :2] - target[..., :2], axis=-1) / w.reach_near, 0, 1)
-    low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
     face = w.face * finger_face_misalignment(traj, cube_axes) if w.face > 0 else 0.0
-    return np.asarray(
-        w.reach * dist
-        + w.tilt * np.abs(cos - psi)
-        + face
-        + w.reach_slow * slow
-        + psi * w.reach_hover * away * low
+    cost = w.tilt * np.abs(cos - psi) + face + w.reach_slow * slow
+    if side is None:
+        away = np.clip(np.linalg.norm(offset[..., :2], axis=-1) / w.reach_near, 0, 1)
+        low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
+        return np.asarray(cost + w.reach * dist + psi * w.reach_hover * away * low)
+    funnel, guide = side_approach(traj, offset, side, w)
+    return np.asarray(cost + w.reach * funnel + w.side_guide * guide)
+
+
+def side_approach(
+    traj: Trajectory, offset: Array, side: SideGrasp, w: CostWeights
+) -> tuple[Array, Array]:
+    """The side grasp's approach (ours): a distance through the pre-grasp point (m) and a
+    joint-space guide (rad^2), both (K, T), from the grasp point's offset (K, T, 3)
+    to the reach target.
+
+    With s the distance back along the planned approach, l the distance off
+    its line and f = min(l / ``side_gate_near``, 1): the distance is
+    (1 - f) s + f (|p_ee - p_pre| + standoff), so s on the line and the way
+    through the pre-grasp point p_pre off it (the top's hover gate along the
+    approach line: the plate is in the straight way, and a finger coming in
+    off the line lands on the cube); the two agree at p_pre. The guide is
+    min(l / ``side_guide_fade``, 1) |q - q_ref(s)|^2 towards the planned
+    pre-grasp joints, moving to the grasp joints as s falls (q_ref = q_grasp
+    + min(s / standoff, 1) (q_pre - q_grasp)): it brings the arm through the
+    wrist turn onto the line, where it fades.
+    """
+    back = -side.approach
+    along = offset @ back
+    off_line = np.linalg.norm(offset - along[..., None] * back, axis=-1)
+    f = np.clip(off_line / w.side_gate_near, 0, 1)
+    via_pre = np.linalg.norm(offset - side.standoff * back, axis=-1) + side.standoff
+    funnel = (1.0 - f) * np.linalg.norm(offset, axis=-1) + f * via_pre
+    lam = np.clip(along / side.standoff, 0.0, 1.0)[..., None]
+    q_ref = side.q_grasp + lam * (side.q_pre - side.q_grasp)
+    n = len(side.q_grasp)
+    fade = np.clip(off_line / w.side_guide_fade, 0, 1)
+    guide = fade * ((traj.qpos[..., :n] - q_ref) ** 2).sum(-1)
+    return np.asarray(funnel), np.asarray(guide)
+
+
+def top_clearance_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) -> Array:
+    """(Ours) the top grasp's cost-to-go for a blocked target, (K, T):
+    w exp(-max(c, 0) / scale) with c the clearance of the vertical column a top-grasping
+    hand and wrist take above the reach target (``top_clearance_heights``, radius
+    ``top_clearance_radius``) to the obstacle boxes. Under the shelf's plate c = 0:
+    the 0.16 s horizon cannot see that the top grasp ends in the plate, and
+    without it the top alternative keeps the weight while its hand rests at the
+    plate's edge."""
+    if not obstacles or w.top_clearance == 0:
+        return np.zeros(traj.sensor.shape[:2])
+    c = column_clearance(
+        _reach_target(traj, w), w.top_clearance_heights, w.top_clearance_radius, obstacles
+    )
+    return np.asarray(w.top_clearance * np.exp(-np.maximum(c, 0.0) / w.top_clearance_scale))
+
+
+def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) -> Array:
+    """(Ours) w_obstacle sum_p exp(-max(c_p, 0) / scale) over the robot's clearance points
+    (obstacles.py) to the shelf's plate and post, (K, T). The rollout model lets only
+    the hand collide; the arm links would pass through the plate in a rollout."""
+    elbow, wrist, flange = (traj.s(n) for n in SENSOR_ARM_POINTS)
+    rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
+    pts = clearance_points(
+        elbow, wrist, flange, traj.s(SENSOR_EE_POS), rot, w.hand_back, w.hand_half_width
+    )
+    c = clearance(pts, np.asarray(POINT_RADII), obstacles)
+    return np.asarray(w.obstacle * np.exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
+
+
+def side_plan_for(traj: Trajectory, planner: SideGraspPlanner) -> SideGrasp | None:
+    """The planner's side grasp for the cube poses at the batch's first step."""
+    return planner.plan(
+        traj.s(SENSOR_CUBE_A_POS)[0, 0],
+        traj.s(SENSOR_CUBE_A_QUAT)[0, 0],
+        traj.s(SENSOR_CUBE_B_POS)[0, 0],
+        traj.s(SENSOR_CUBE_B_QUAT)[0, 0],
     )
 
 
@@ -345,9 +445,11 @@ def _stick_out_of_range(
     return bool(bound.min() > 6 * w.stick_scale)
 
 
-def collision_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+def collision_cost(
+    traj: Trajectory, env: EnvState, w: CostWeights, obstacles: tuple[Box, ...] = ()
+) -> Array:
     """Moving-stick avoidance for the arm, hand and fingertips, table avoidance for the
-    fingertips, (K, T)."""
+    fingertips, clearance to the shelf's ``obstacles`` for the arm and hand, (K, T)."""
     points = np.stack([traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)], axis=-2)
     cost = np.zeros(points.shape[:2])
     stick = stick_prediction(traj, env)
@@ -365,6 +467,8 @@ def collision_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     if w.table > 0:
         h = np.maximum(points[..., 2] - w.table_top, 0.0)
         cost += w.table * np.exp(-h / w.table_scale).sum(axis=-1)
+    if obstacles and w.obstacle > 0:
+        cost += obstacle_cost(traj, w, obstacles)
     if w.limits > 0:
         cost += w.limits * joint_limit_margin(traj.qpos, w)
     if w.joint_speed > 0:
@@ -404,22 +508,26 @@ class PickPlaceCost:
     weights: CostWeights
     collision: bool = True
     params: Mapping[str, Any] = field(default_factory=dict)
+    obstacles: tuple[Box, ...] = ()
 
     def __call__(self, traj: Trajectory, env: EnvState) -> Array:
         """(K, T) step costs of ``traj``; finite for finite states."""
         cost = self.term(traj, env)
         if self.collision:
-            cost = cost + collision_cost(traj, env, self.weights)
+            cost = cost + collision_cost(traj, env, self.weights, self.obstacles)
         return np.asarray(cost, dtype=float)
 
 
-def _psi(params: Mapping[str, Any]) -> float:
+def _grasp(params: Mapping[str, Any], w: CostWeights) -> tuple[str, float]:
+    """The grasp name and its psi: ``top`` 1, ``side`` ``w.side_psi``, or a float ``psi``
+    (named ``top`` at 1, else ``side``)."""
     if "psi" in params:
-        return float(params["psi"])
+        psi = float(params["psi"])
+        return ("top" if psi >= 1.0 else "side"), psi
     grasp = params.get("grasp", "top")
     if grasp not in GRASPS:
         raise ValueError(f"unknown grasp {grasp!r}; known: {', '.join(GRASPS)}")
-    return GRASPS[grasp]
+    return grasp, (1.0 if grasp == "top" else w.side_psi)
 
 
 _PARAMS: dict[str, frozenset[str]] = {
@@ -430,14 +538,23 @@ _PARAMS: dict[str, frozenset[str]] = {
 }
 
 
-def build_cost(spec: CostSpec, weights: CostWeights | None = None) -> CostFn:
+def build_cost(
+    spec: CostSpec,
+    weights: CostWeights | None = None,
+    obstacles: tuple[Box, ...] = (),
+    side_planner: SideGraspPlanner | None = None,
+) -> CostFn:
     """The CostFn for a symbolic action: ``reach`` / ``pick`` / ``prePlace`` / ``place``.
 
-    Params: ``reach`` takes ``grasp="top" | "side"`` (psi 1 / 0) or a float
-    ``psi``; every action takes ``collision: bool`` (default True) and an
-    ignored ``obj`` name (the scene has one cube to move). Raises
-    ``KeyError`` for unknown actions and ``ValueError`` for unknown params,
-    both naming the valid ones.
+    Params: ``reach`` takes ``grasp="top" | "side"`` (psi 1 / ``side_psi``)
+    or a float ``psi``; every action takes ``collision: bool`` (default
+    True) and an ignored ``obj`` name (the scene has one cube to move).
+    ``obstacles``: the shelf's boxes (clearance term, and the top grasp's
+    blocked-column cost-to-go); ``side_planner``: where a side reach aims
+    (its approach gate and joint guide; without it a side reach is the tilt
+    term with the top's hover gate scaled by psi). Raises ``KeyError`` for
+    unknown actions and ``ValueError`` for unknown params, both naming the
+    valid ones.
     """
     w = weights or CostWeights()
     if spec.action not in _PARAMS:
@@ -450,10 +567,15 @@ def build_cost(spec: CostSpec, weights: CostWeights | None = None) -> CostFn:
     collision = bool(params.get("collision", True))
     term: _Term
     if spec.action == "reach":
-        psi = _psi(params)
+        grasp, psi = _grasp(params, w)
+        planner = side_planner if grasp == "side" else None
 
         def term(t: Trajectory, e: EnvState) -> Array:
-            return reach_cost(t, e, psi, w)
+            side = side_plan_for(t, planner) if planner is not None else None
+            cost = reach_cost(t, e, psi, w, side)
+            if grasp == "top":
+                cost = cost + top_clearance_cost(t, w, obstacles)
+            return cost
 
     elif spec.action == "pick":
 
@@ -470,4 +592,4 @@ def build_cost(spec: CostSpec, weights: CostWeights | None = None) -> CostFn:
         def term(t: Trajectory, e: EnvState) -> Array:
             return place_cost(t, e, w)
 
-    return PickPlaceCost(spec.action, term, w, collision, params)
+    return PickPlaceCost(spec.action, term, w, collision, params, obstacles)

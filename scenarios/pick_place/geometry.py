@@ -14,6 +14,7 @@ from ..rotations import EPS, phi_axes, quat_to_mat
 __all__ = [
     "EPS",
     "abs_cosine",
+    "point_box_distance",
     "segment_segment_closest",
     "segment_segment_distance",
     "quat_to_mat",
@@ -70,3 +71,11 @@ def segment_segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> Arra
     s, t = segment_segment_closest(p0, p1, q0, q1)
     gap = p0 + s[..., None] * (p1 - p0) - (q0 + t[..., None] * (q1 - q0))
     return np.asarray(np.linalg.norm(gap, axis=-1))
+
+
+def point_box_distance(p: Array, centre: Array, half: Array) -> Array:
+    """Signed distance (m) from points (..., 3) to an axis-aligned box (centre (3,), half
+    extents (3,)), (...,): positive outside, negative inside (minus the depth)."""
+    q = np.abs(p - np.asarray(centre, float)) - np.asarray(half, float)
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    return np.asarray(outside + np.minimum(q.max(axis=-1), 0.0))

@@ -37,11 +37,12 @@ from ...services.m3p2i.controller import Alternative
 from ...services.m3p2i.rollout import state_from
 from ..base import Array, CostFn, CostSpec, EnvState
 from ..rotations import yaw_quat
-from .arm import ARM_JOINTS, FINGER_JOINTS, ArmConfig
+from .arm import ARM_JOINTS, FINGER_JOINTS, HOME_Q, ArmConfig
 from .cases import StartConfig, apply_start, start_configuration, stick_state
 from .costs import ENV_STICK_POS, ENV_STICK_VEL, CostWeights, build_cost
 from .geometry import symmetric_orientation_error
 from .observer import ObserverConfig, finger_gap, observe_sensordata
+from .obstacles import shelf_obstacles
 from .scene import (
     CUBE_A,
     CUBE_B,
@@ -59,6 +60,7 @@ from .scene import (
     build_world_model,
     sensor_layout,
 )
+from .side_grasp import SideGraspPlanner, SidePlannerConfig
 
 NAME = "pick-place"
 CASES: tuple[str, ...] = ("vanilla", "reactive", "shelf", "table")
@@ -296,6 +298,22 @@ class PickPlaceScenario:
         self._rdata = mujoco.MjData(self.rollout_model)
         self.layout = sensor_layout(self.rollout_model)
         self.weights = self.cfg.weights
+        self.obstacles = shelf_obstacles(self.cfg.scene)
+        w = self.weights
+        self.side_planner = SideGraspPlanner(
+            self.rollout_model,
+            np.array(HOME_Q),
+            self.obstacles,
+            SidePlannerConfig(
+                psi=w.side_psi,
+                standoff=w.side_standoff,
+                reach_offset=w.reach_offset,
+                place_height=w.preplace_height,
+                hand_back=w.hand_back,
+                hand_half_width=w.hand_half_width,
+            ),
+            w.joint_limits,
+        )
 
     def start(self, case: str, seed: int | None, stick_moving: bool = False) -> StartConfig:
         """The start configuration of ``case`` (``reactive`` starts as ``vanilla``);
@@ -334,7 +352,7 @@ class PickPlaceScenario:
         for spec in specs:
             lo, hi = gripper_bounds(spec.action, self.cfg)
             alts.append(Alternative(spec.key, lo, hi))
-            costs[spec.key] = build_cost(spec, self.weights)
+            costs[spec.key] = build_cost(spec, self.weights, self.obstacles, self.side_planner)
         return BoundSkills(alts, costs)
 
     def observe(self, world: PickPlaceWorld) -> dict[str, int]:

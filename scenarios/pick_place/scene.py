@@ -88,8 +88,9 @@ class SceneConfig(BaseModel):
 
     Positions are world (x, y) or (x, y, z) in metres. ``shelf_xy`` is the
     centre of the stand; cube A sits on it in the shelf case, with the plate
-    ``plate_clearance`` above the cube's top (a top grasp does not fit, a
-    side grasp from the robot's side does). The stick is a horizontal capsule
+    ``plate_clearance`` above the cube's top (a top grasp does not fit: link
+    7 of a vertical hand hits the plate; a side grasp tilted 60 degrees from
+    the vertical does, see ``shelf_geometry``). The stick is a horizontal capsule
     along world x at ``stick_height`` that crosses the workspace in y from
     ``stick_y_range[0]`` to ``[1]`` at ``stick_speed`` (``stick_crossings``
     legs back and forth, then it rests where the last leg ended).
@@ -110,7 +111,11 @@ class SceneConfig(BaseModel):
     shelf_xy: tuple[float, float] = (0.0, -0.3)
     shelf_size: tuple[float, float] = (0.14, 0.16)
     shelf_height: float = Field(default=0.1, gt=0, description="stand top above the table, m")
-    plate_clearance: float = Field(default=0.04, gt=0, description="cube top to plate, m")
+    plate_clearance: float = Field(
+        default=0.12,
+        gt=0,
+        description="cube top to plate, m (a vertical hand hits it, a 60-degree hand fits)",
+    )
     plate_thickness: float = Field(default=0.01, gt=0)
     post_thickness: float = Field(default=0.02, gt=0)
     stick_radius: float = Field(default=0.015, gt=0)
@@ -245,28 +250,35 @@ def _add_static(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
             (0.4, 0.3, 0.2, 1.0),
             _NO_CONTACT,
         )
-    # Shelf: stand, plate above cube A's spot, a back post (+x side) holding the plate.
+    for name, (centre, half) in shelf_geometry(cfg).items():
+        rgba = (0.8, 0.2, 0.2, 0.6) if name == "shelf_plate" else (0.35, 0.35, 0.4, 1.0)
+        _box(wb, name, half, centre, rgba)
+
+
+def shelf_geometry(
+    cfg: SceneConfig,
+) -> dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]:
+    """The shelf's boxes by geom name: (centre (3,), half extents (3,)), metres.
+
+    The stand under cube A's place, the plate ``plate_clearance`` above the
+    cube's top with the stand's footprint, and a post along the stand's -y
+    edge (the side away from the robot's centre line) holding the plate: the
+    front (-x), the +y side and the back stay open for a hand.
+    """
     sx, sy = cfg.shelf_xy
     hx, hy = cfg.shelf_size[0] / 2, cfg.shelf_size[1] / 2
     hs = cfg.shelf_height / 2
-    _box(wb, "shelf_stand", (hx, hy, hs), (sx, sy, cfg.table_top + hs), (0.35, 0.35, 0.4, 1.0))
     plate_z = cfg.shelf_cube_z + cfg.cube_half + cfg.plate_clearance + cfg.plate_thickness / 2
-    _box(
-        wb,
-        "shelf_plate",
-        (hx, hy, cfg.plate_thickness / 2),
-        (sx, sy, plate_z),
-        (0.8, 0.2, 0.2, 0.6),
-    )
     post_h = (plate_z - cfg.table_top - cfg.shelf_height) / 2
     pt = cfg.post_thickness / 2
-    _box(
-        wb,
-        "shelf_post",
-        (pt, hy, post_h),
-        (sx + hx - pt, sy, cfg.table_top + cfg.shelf_height + post_h),
-        (0.35, 0.35, 0.4, 1.0),
-    )
+    return {
+        "shelf_stand": ((sx, sy, cfg.table_top + hs), (hx, hy, hs)),
+        "shelf_plate": ((sx, sy, plate_z), (hx, hy, cfg.plate_thickness / 2)),
+        "shelf_post": (
+            (sx, sy - hy + pt, cfg.table_top + cfg.shelf_height + post_h),
+            (hx, pt, post_h),
+        ),
+    }
 
 
 def _add_cube(

@@ -1,0 +1,117 @@
+"""Inverse kinematics of the grasp point from an arm model's own kinematics (MuJoCo).
+
+``ArmIK`` solves for the seven arm joints that put the ``ee`` site at a
+position with the gripper axis (site z) along a direction and the fingers'
+closing axis (site y) along another (the two fingers are symmetric, so a
+caller wanting either sign tries both: a sign picked from the seed flips
+the wrist by pi onto a joint-7 limit when the seed is near 90 degrees
+off). Damped least squares on the site Jacobian (``mj_jacSite``), a
+null-space pull towards the seed, joints clipped inside their limits. It
+works for any arm model with the names of ``arm.py`` (the built-in Panda or
+an MJCF loaded by path), because it reads the kinematics from the model.
+
+Units: metres, radians. Not thread-safe on its own: one ``MjData``; callers
+serialise (``SideGraspPlanner`` holds a lock).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..base import Array
+from .arm import ARM_JOINTS, EE_SITE
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """q (7,) rad; pos_error (m) and axis_error (1 - cos of the worse of the two axes)."""
+
+    q: Array
+    pos_error: float
+    axis_error: float
+
+    def ok(self, pos_tol: float = 0.003, axis_tol: float = 0.005) -> bool:
+        """Whether the pose was reached within ``pos_tol`` m and ``axis_tol``."""
+        return self.pos_error <= pos_tol and self.axis_error <= axis_tol
+
+
+class ArmIK:
+    """Grasp-point IK on a private ``MjData`` of ``model``.
+
+    limits: (7, 2) joint limits (rad); solutions stay ``margin`` rad inside them.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        limits: Sequence[tuple[float, float]],
+        margin: float = 0.05,
+        site: str = EE_SITE,
+        joints: Sequence[str] = ARM_JOINTS,
+    ) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self._qadr = np.array([int(model.joint(n).qposadr[0]) for n in joints])
+        self._dadr = np.array([int(model.joint(n).dofadr[0]) for n in joints])
+        self._site = int(model.site(site).id)
+        lim = np.asarray(limits, float)
+        if lim.shape != (len(joints), 2):
+            raise ValueError(f"limits must be ({len(joints)}, 2), got {lim.shape}")
+        self.lo, self.hi = lim[:, 0] + margin, lim[:, 1] - margin
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+
+    def forward(self, q: Array) -> tuple[Array, Array]:
+        """The grasp point (3,) and site rotation matrix (3, 3) at joints ``q`` (7,)."""
+        self.data.qpos[self._qadr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return (
+            np.array(self.data.site_xpos[self._site]),
+            np.array(self.data.site_xmat[self._site]).reshape(3, 3),
+        )
+
+    def body_positions(self, q: Array, bodies: Sequence[int]) -> Array:
+        """World positions (len(bodies), 3) of body frames (ids) at joints ``q``."""
+        self.forward(q)
+        return np.array(self.data.xpos[list(bodies)])
+
+    def solve(
+        self,
+        pos: Array,
+        z_axis: Array,
+        closing: Array,
+        seed: Array,
+        iterations: int = 150,
+        damping: float = 0.02,
+        null_gain: float = 0.05,
+    ) -> IkResult:
+        """Joints putting the grasp point at ``pos`` (3,) with site z along ``z_axis`` (3,)
+        and site y along ``closing`` (3,), starting from ``seed`` (7,)."""
+        z_des = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
+        y_des = np.asarray(closing, float) / np.linalg.norm(closing)
+        seed = np.clip(np.asarray(seed, float), self.lo, self.hi)
+        q = seed.copy()
+        eye = np.eye(6)
+        for _ in range(iterations):
+            p, rot = self.forward(q)
+            z, y = rot[:, 2], rot[:, 1]
+            err = np.concatenate([pos - p, np.cross(z, z_des) + np.cross(y, y_des)])
+            if np.linalg.norm(err[:3]) < 1e-4 and np.linalg.norm(err[3:]) < 1e-4:
+                break
+            mujoco.mj_comPos(self.model, self.data)  # cdof, which the Jacobian needs
+            mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self._site)
+            jac = np.vstack([self._jacp[:, self._dadr], self._jacr[:, self._dadr]])
+            jjt = jac @ jac.T + damping**2 * eye
+            pinv = jac.T @ np.linalg.solve(jjt, eye)
+            dq = pinv @ err + (np.eye(len(q)) - pinv @ jac) @ (null_gain * (seed - q))
+            step = float(np.abs(dq).max())
+            if step > 0.3:
+                dq *= 0.3 / step
+            q = np.clip(q + dq, self.lo, self.hi)
+        p, rot = self.forward(q)
+        axis_err = max(1.0 - float(rot[:, 2] @ z_des), 1.0 - float(rot[:, 1] @ y_des))
+        return IkResult(q, float(np.linalg.norm(pos - p)), axis_err)

@@ -1,0 +1,209 @@
+"""Where the side grasp takes cube A from: approach, grasp and pre-grasp joints (IK).
+
+The side alternative of ``reach`` (C_reach with psi < 1) needs the hand
+tilted 60 degrees from the vertical and, on this arm, joint 5 turned by
+about 1.5 rad from the home pose: a reconfiguration the controller's 0.16 s
+horizon does not find from task-space costs alone (every variant in the
+docs stopped with the hand turned 25 to 45 degrees). The planner computes,
+for the current cube poses, a grasp the side alternative can aim at, and
+its cost (costs.py) pulls the arm towards it in joint space while the hand
+is off the approach line, then lets the task-space reach finish along it.
+
+Candidates: the four horizontal face normals n of cube A (its yaw). The
+hand comes from the n side, pointing -n tilted down to |cos| = psi, the
+fingers closing along the other horizontal face normal. For each, IK
+(``ik.ArmIK``) gives the grasp joints, the pre-grasp joints ``standoff``
+back along the approach, and the joints that hold cube A (turned like B,
+up to the cube's 90-degree symmetry) at the pre-place point above B. A
+candidate is kept if every pose is reached, stays ``room`` inside the
+joint limits, and the robot's clearance points (obstacles.py) clear the
+obstacle boxes in the three poses and along the joint-space line from home
+to the pre-grasp. The kept candidate with the least joint travel, home ->
+pre-grasp plus grasp -> pre-place (the carry), wins; its carry term keeps
+the planner from a grasp that cannot bring cube A to B without turning the
+hand about the vertical.
+
+Plans depend on the cube poses only (rounded to ``key_pos`` m and
+``key_yaw`` rad) and the home pose, not on the arm's current joints, so
+every process evaluating the cost (local threads, remote workers) picks the
+same grasp. Units: metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..base import Array
+from .arm import ARM_JOINTS, JOINT_LIMITS
+from .geometry import quat_to_mat
+from .ik import ArmIK
+from .obstacles import POINT_RADII, Box, clearance, clearance_points
+from .scene import ARM_POINT_JOINTS
+
+
+@dataclass(frozen=True)
+class SideGrasp:
+    """One planned side grasp.
+
+    approach: (3,) unit gripper axis (site z) at the grasp, pointing into the cube;
+    closing: (3,) the fingers' closing line; target: (3,) the grasp point (m);
+    q_grasp / q_pre / q_place: (7,) joints (rad) at the grasp, at the pre-grasp
+    ``standoff`` m back along the approach, and holding cube A over B;
+    travel: joint travel home -> pre-grasp plus grasp -> pre-place (rad, L1).
+    """
+
+    approach: Array
+    closing: Array
+    target: Array
+    q_grasp: Array
+    q_pre: Array
+    q_place: Array
+    standoff: float
+    travel: float
+
+
+@dataclass(frozen=True)
+class SidePlannerConfig:
+    """psi: |cos| of the gripper axis to the vertical; standoff (m); reach_offset: grasp
+    point above cube A's centre (m); place_height: cube A's centre above B's at the
+    pre-place point (m); room: joint-limit room the poses keep (rad); hand_back,
+    hand_half_width (m): the hand's clearance points; path_samples: checks along
+    home -> pre-grasp; key_pos (m), key_yaw (rad): the cache's rounding."""
+
+    psi: float = 0.5
+    standoff: float = 0.16
+    reach_offset: float = -0.005
+    place_height: float = 0.055
+    room: float = 0.1
+    hand_back: float = 0.0734
+    hand_half_width: float = 0.085
+    path_samples: int = 8
+    key_pos: float = 0.005
+    key_yaw: float = 0.02
+
+
+def _yaw(quat: Array) -> float:
+    rot = quat_to_mat(np.asarray(quat, float))
+    return math.atan2(float(rot[1, 0]), float(rot[0, 0]))
+
+
+def _wrap_quarter(angle: float) -> float:
+    """An angle (rad) wrapped into (-pi/4, pi/4]: the cube's yaw symmetry."""
+    q = math.pi / 2
+    return angle - q * round(angle / q)
+
+
+class SideGraspPlanner:
+    """Plans side grasps for cube poses, cached; thread-safe.
+
+    model: a model with the arm (the rollout model); home: (7,) the arm's home
+    joints (rad); obstacles: boxes the robot must clear.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        home: Array,
+        obstacles: tuple[Box, ...],
+        cfg: SidePlannerConfig | None = None,
+        limits: tuple[tuple[float, float], ...] = JOINT_LIMITS,
+    ) -> None:
+        self.cfg = cfg or SidePlannerConfig()
+        if not 0.0 <= self.cfg.psi < 1.0:
+            raise ValueError(f"side psi must be in [0, 1), got {self.cfg.psi}")
+        self.home = np.asarray(home, float).reshape(len(ARM_JOINTS))
+        self.obstacles = obstacles
+        self.ik = ArmIK(model, limits)
+        lim = np.asarray(limits, float)
+        self._lo, self._hi = lim[:, 0] + self.cfg.room, lim[:, 1] - self.cfg.room
+        self._bodies = [int(model.joint(j).bodyid[0]) for j in ARM_POINT_JOINTS]
+        self._radii = np.asarray(POINT_RADII)
+        self._lock = threading.Lock()
+        self._cache: dict[tuple[int, ...], SideGrasp | None] = {}
+
+    def _key(self, a_pos: Array, a_yaw: float, b_pos: Array, b_yaw: float) -> tuple[int, ...]:
+        c = self.cfg
+        pos = [round(float(x) / c.key_pos) for x in (*a_pos, *b_pos)]
+        yaws = [round(_wrap_quarter(y) / c.key_yaw) for y in (a_yaw, b_yaw)]
+        return (*pos, *yaws)
+
+    def plan(self, a_pos: Array, a_quat: Array, b_pos: Array, b_quat: Array) -> SideGrasp | None:
+        """The side grasp for cube A at (a_pos (3,), a_quat (4,)) to be placed on B at
+        (b_pos (3,), b_quat (4,)); None if no candidate is feasible."""
+        a_yaw, b_yaw = _yaw(a_quat), _yaw(b_quat)
+        key = self._key(a_pos, a_yaw, b_pos, b_yaw)
+        with self._lock:
+            if key not in self._cache:
+                if len(self._cache) > 256:
+                    self._cache.clear()
+                self._cache[key] = self._plan(
+                    np.asarray(a_pos, float), a_yaw, np.asarray(b_pos, float), b_yaw
+                )
+            return self._cache[key]
+
+    def _clear(self, q: Array) -> bool:
+        pts = self.ik.body_positions(q, self._bodies)
+        p, rot = self.ik.forward(q)
+        c = self.cfg
+        cp = clearance_points(pts[0], pts[1], pts[2], p, rot, c.hand_back, c.hand_half_width)
+        return bool(clearance(cp, self._radii, self.obstacles).min() > 0.0)
+
+    def _feasible(self, q: Array) -> bool:
+        return bool(np.all(q >= self._lo) and np.all(q <= self._hi)) and self._clear(q)
+
+    def _solve(
+        self, pos: Array, z: Array, y: Array, seeds: list[Array], signs: tuple[float, ...]
+    ) -> Array | None:
+        """The feasible IK solution nearest ``seeds[0]`` over seeds and closing-axis signs."""
+        best: tuple[float, Array] | None = None
+        for seed in seeds:
+            for sign in signs:
+                r = self.ik.solve(pos, z, sign * y, seed)
+                if r.ok() and self._feasible(r.q):
+                    travel = float(np.abs(r.q - seeds[0]).sum())
+                    if best is None or travel < best[0]:
+                        best = (travel, r.q)
+        return None if best is None else best[1]
+
+    def _plan(self, a_pos: Array, a_yaw: float, b_pos: Array, b_yaw: float) -> SideGrasp | None:
+        c = self.cfg
+        tilt = math.acos(c.psi)
+        up = np.array([0.0, 0.0, 1.0])
+        target = a_pos + c.reach_offset * up
+        place = b_pos + (c.place_height + c.reach_offset) * up
+        turn = _wrap_quarter(b_yaw - a_yaw)
+        best: SideGrasp | None = None
+        for k in range(4):
+            az = a_yaw + k * math.pi / 2
+            inward = np.array([math.cos(az), math.sin(az), 0.0])
+            z = math.sin(tilt) * inward - math.cos(tilt) * up
+            y = np.cross(up, inward)
+            wrist_turns = [self.home + np.eye(7)[4] * s for s in (0.0, 1.5, -1.5)]
+            q_grasp = self._solve(target, z, y, wrist_turns, (1.0, -1.0))
+            if q_grasp is None:
+                continue
+            _, rot = self.ik.forward(q_grasp)
+            sign = 1.0 if float(rot[:, 1] @ y) >= 0 else -1.0
+            q_pre = self._solve(target - c.standoff * z, z, sign * y, [q_grasp], (1.0,))
+            if q_pre is None or not self._path_clear(self.home, q_pre):
+                continue
+            az_p = az + turn
+            inward_p = np.array([math.cos(az_p), math.sin(az_p), 0.0])
+            z_p = math.sin(tilt) * inward_p - math.cos(tilt) * up
+            y_p = sign * np.cross(up, inward_p)
+            q_place = self._solve(place, z_p, y_p, [q_grasp], (1.0, -1.0))
+            if q_place is None:
+                continue
+            travel = float(np.abs(q_pre - self.home).sum() + np.abs(q_place - q_grasp).sum())
+            if best is None or travel < best.travel:
+                best = SideGrasp(z, y, target, q_grasp, q_pre, q_place, c.standoff, travel)
+        return best
+
+    def _path_clear(self, q0: Array, q1: Array) -> bool:
+        n = self.cfg.path_samples
+        return all(self._clear(q0 + (q1 - q0) * (i / n)) for i in range(1, n))
