@@ -104,6 +104,13 @@ from .side_grasp import SideGrasp, SideGraspPlanner
 
 ENV_STICK_POS = "stick_pos"
 ENV_STICK_VEL = "stick_vel"
+#: The cubes' poses the side-grasp planner reads from the EnvState (sensor names).
+CUBE_POSE_SENSORS: tuple[str, ...] = (
+    SENSOR_CUBE_A_POS,
+    SENSOR_CUBE_A_QUAT,
+    SENSOR_CUBE_B_POS,
+    SENSOR_CUBE_B_QUAT,
+)
 ACTIONS: tuple[str, ...] = ("reach", "pick", "prePlace", "place")
 GRASPS: tuple[str, ...] = ("top", "side")
 
@@ -318,14 +325,16 @@ def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) 
     return np.asarray(w.obstacle * np.exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
 
 
-def side_plan_for(traj: Trajectory, planner: SideGraspPlanner) -> SideGrasp | None:
-    """The planner's side grasp for the cube poses at the batch's first step."""
-    return planner.plan(
-        traj.s(SENSOR_CUBE_A_POS)[0, 0],
-        traj.s(SENSOR_CUBE_A_QUAT)[0, 0],
-        traj.s(SENSOR_CUBE_B_POS)[0, 0],
-        traj.s(SENSOR_CUBE_B_QUAT)[0, 0],
-    )
+def side_plan_for(traj: Trajectory, env: EnvState, planner: SideGraspPlanner) -> SideGrasp | None:
+    """The planner's side grasp for the cube poses of the rollouts' start state: from
+    ``env`` (``CUBE_POSE_SENSORS``, as the world and the bridge's State extras carry
+    them), so that every slice of a batch and every process plans for the same
+    poses; without them, the first sample's first step."""
+    if all(n in env.values for n in CUBE_POSE_SENSORS):
+        a_pos, a_quat, b_pos, b_quat = (np.asarray(env.values[n]) for n in CUBE_POSE_SENSORS)
+    else:
+        a_pos, a_quat, b_pos, b_quat = (traj.s(n)[0, 0] for n in CUBE_POSE_SENSORS)
+    return planner.plan(a_pos, a_quat, b_pos, b_quat)
 
 
 def pick_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
@@ -571,7 +580,7 @@ def build_cost(
         planner = side_planner if grasp == "side" else None
 
         def term(t: Trajectory, e: EnvState) -> Array:
-            side = side_plan_for(t, planner) if planner is not None else None
+            side = side_plan_for(t, e, planner) if planner is not None else None
             cost = reach_cost(t, e, psi, w, side)
             if grasp == "top":
                 cost = cost + top_clearance_cost(t, w, obstacles)

@@ -85,12 +85,14 @@ class ArmIK:
         z_axis: Array,
         closing: Array,
         seed: Array,
-        iterations: int = 150,
+        iterations: int = 60,
         damping: float = 0.02,
         null_gain: float = 0.05,
+        tol: float = 3e-4,
     ) -> IkResult:
         """Joints putting the grasp point at ``pos`` (3,) with site z along ``z_axis`` (3,)
-        and site y along ``closing`` (3,), starting from ``seed`` (7,)."""
+        and site y along ``closing`` (3,), starting from ``seed`` (7,); stops once the
+        position error (m) and the axes' error (rad) are below ``tol``."""
         z_des = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
         y_des = np.asarray(closing, float) / np.linalg.norm(closing)
         seed = np.clip(np.asarray(seed, float), self.lo, self.hi)
@@ -100,7 +102,7 @@ class ArmIK:
             p, rot = self.forward(q)
             z, y = rot[:, 2], rot[:, 1]
             err = np.concatenate([pos - p, np.cross(z, z_des) + np.cross(y, y_des)])
-            if np.linalg.norm(err[:3]) < 1e-4 and np.linalg.norm(err[3:]) < 1e-4:
+            if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < tol:
                 break
             mujoco.mj_comPos(self.model, self.data)  # cdof, which the Jacobian needs
             mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self._site)

@@ -39,7 +39,7 @@ from ..base import Array, CostFn, CostSpec, EnvState
 from ..rotations import yaw_quat
 from .arm import ARM_JOINTS, FINGER_JOINTS, HOME_Q, ArmConfig
 from .cases import StartConfig, apply_start, start_configuration, stick_state
-from .costs import ENV_STICK_POS, ENV_STICK_VEL, CostWeights, build_cost
+from .costs import CUBE_POSE_SENSORS, ENV_STICK_POS, ENV_STICK_VEL, CostWeights, build_cost
 from .geometry import symmetric_orientation_error
 from .observer import ObserverConfig, finger_gap, observe_sensordata
 from .obstacles import shelf_obstacles
@@ -267,9 +267,13 @@ class PickPlaceWorld:
         return self.sensor(SENSOR_EE_ZAXIS)
 
     def env(self) -> EnvState:
-        """The stick's position and velocity for the collision cost."""
+        """The stick's position and velocity for the collision cost, and the cubes' poses
+        now (under their sensor names, as the bridge's State extras carry them) for the
+        side-grasp planner."""
         pos, vel = self.stick()
-        return EnvState(time=self.time, values={ENV_STICK_POS: pos, ENV_STICK_VEL: vel})
+        values = {ENV_STICK_POS: pos, ENV_STICK_VEL: vel}
+        values.update({n: self.sensor(n) for n in CUBE_POSE_SENSORS})
+        return EnvState(time=self.time, values=values)
 
 
 def gripper_bounds(

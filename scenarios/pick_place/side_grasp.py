@@ -23,8 +23,9 @@ pre-grasp plus grasp -> pre-place (the carry), wins; its carry term keeps
 the planner from a grasp that cannot bring cube A to B without turning the
 hand about the vertical.
 
-Plans depend on the cube poses only (rounded to ``key_pos`` m and
-``key_yaw`` rad) and the home pose, not on the arm's current joints, so
+Plans depend on the cube poses only, rounded to ``key_pos`` m and
+``key_yaw`` rad (the plan is computed from the rounded poses), and the home
+pose, not on the arm's current joints nor on the history of the cache, so
 every process evaluating the cost (local threads, remote workers) picks the
 same grasp. Units: metres, radians.
 """
@@ -135,15 +136,17 @@ class SideGraspPlanner:
     def plan(self, a_pos: Array, a_quat: Array, b_pos: Array, b_quat: Array) -> SideGrasp | None:
         """The side grasp for cube A at (a_pos (3,), a_quat (4,)) to be placed on B at
         (b_pos (3,), b_quat (4,)); None if no candidate is feasible."""
-        a_yaw, b_yaw = _yaw(a_quat), _yaw(b_quat)
-        key = self._key(a_pos, a_yaw, b_pos, b_yaw)
+        key = self._key(a_pos, _yaw(a_quat), b_pos, _yaw(b_quat))
         with self._lock:
             if key not in self._cache:
                 if len(self._cache) > 256:
                     self._cache.clear()
-                self._cache[key] = self._plan(
-                    np.asarray(a_pos, float), a_yaw, np.asarray(b_pos, float), b_yaw
-                )
+                # from the key's rounded poses: a plan is a function of its key alone, so
+                # it does not depend on which pose first reached the key (nor on the process)
+                c = self.cfg
+                a = np.array(key[:3], float) * c.key_pos
+                b = np.array(key[3:6], float) * c.key_pos
+                self._cache[key] = self._plan(a, key[6] * c.key_yaw, b, key[7] * c.key_yaw)
             return self._cache[key]
 
     def _clear(self, q: Array) -> bool:
