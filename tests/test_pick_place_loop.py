@@ -178,9 +178,10 @@ def test_seeded_reactive_episode_recovers_from_all_three_disturbances(
 
 def test_seeded_episode_lets_the_crossing_stick_pass(scenario: PickPlaceScenario) -> None:
     # seed 5 with the stick crossing the workspace: the arm waits over its path and
-    # stacks the cube after it passed (9.6 s sim); the stick is never touched
+    # stacks the cube after it passed (15.5 s sim, within the bench's 20 s); the stick is
+    # never touched
     start = scenario.start("vanilla", 5, stick_moving=True)
-    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=5, timeout=14.0)
+    r = run_pick_place(scenario, start, PickPlaceAipSource(), seed=5, timeout=20.0)
     assert r.success, r.to_json()
     assert r.collisions == 0
     cfg = scenario.cfg.scene

@@ -8,7 +8,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
-from m3p2i_aip.scenarios.base import Trajectory
+from m3p2i_aip.scenarios.base import EnvState, Trajectory
 from m3p2i_aip.scenarios.pick_place import costs, geometry, obstacles, scene
 from m3p2i_aip.scenarios.pick_place.arm import HOME_Q, JOINT_LIMITS
 from m3p2i_aip.scenarios.pick_place.ik import ArmIK
@@ -81,7 +81,7 @@ def test_shelf_blocks_a_top_grasp_but_not_the_planned_side_grasp(
     data = mujoco.MjData(world)
     a = shelf_cube(cfg)
     b = np.array([cfg.cube_b_xy[0], cfg.cube_b_xy[1], cfg.table_cube_z])
-    shelf = {world.geom(n).id for n in ("shelf_plate", "shelf_post")}
+    shelf = {world.geom(n).id for n in scene.SHELF_OBSTACLE_GEOMS}
 
     def shelf_contacts(q: np.ndarray) -> int:
         mujoco.mj_resetData(world, data)
@@ -159,11 +159,18 @@ def test_top_clearance_and_obstacle_costs(scenario: PickPlaceScenario) -> None:
     w = scenario.weights
     cfg = scenario.cfg.scene
     box = obstacles.shelf_obstacles(cfg)
+    planner = scenario.side_planner
     under = _traj(scenario, np.array([HOME_Q]), shelf_cube(cfg))
     on_table = _traj(scenario, np.array([HOME_Q]), np.array([0.0, 0.2, cfg.table_cube_z]))
-    assert costs.top_clearance_cost(under, w, box)[0, 0] == pytest.approx(w.top_clearance)
-    assert costs.top_clearance_cost(on_table, w, box)[0, 0] < 1e-3 * w.top_clearance
-    assert costs.top_clearance_cost(under, w, ())[0, 0] == 0.0
+    near_shelf = np.array([0.0, -0.2, cfg.table_cube_z])  # the disturbances' nearest
+    assert planner.top_clearance(shelf_cube(cfg), IDENT) < 0  # link 7 in the plate
+    assert planner.top_clearance(near_shelf, IDENT) > 0.04
+    env = EnvState()
+    assert costs.top_clearance_cost(under, env, w, planner)[0, 0] == pytest.approx(w.top_clearance)
+    assert costs.top_clearance_cost(on_table, env, w, planner)[0, 0] < 1e-3 * w.top_clearance
+    # the start state's cube pose in the env wins over the rollouts' first step
+    moved = EnvState(values={n: on_table.s(n)[0, 0] for n in costs.CUBE_POSE_SENSORS})
+    assert costs.top_clearance_cost(under, moved, w, planner)[0, 0] < 1e-3 * w.top_clearance
     # at home the arm is far from the shelf; points in the plate cost about 1 each
     home = _traj(scenario, np.array([HOME_Q]), shelf_cube(cfg))
     assert costs.obstacle_cost(home, w, box)[0, 0] < 1e-3

@@ -69,6 +69,7 @@ Units: metres, radians; costs are unitless.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -86,7 +87,7 @@ from .geometry import (
     segment_segment_distance,
     symmetric_orientation_error,
 )
-from .obstacles import POINT_RADII, Box, clearance, clearance_points, column_clearance
+from .obstacles import POINT_RADII, Box, clearance, clearance_points
 from .scene import (
     SENSOR_ARM_POINTS,
     SENSOR_CUBE_A_POS,
@@ -181,9 +182,7 @@ class CostWeights(BaseModel):
     top_clearance: float = Field(
         default=20.0, ge=0, description="weight of the top grasp's blocked-column cost-to-go"
     )
-    top_clearance_radius: float = Field(default=0.05, ge=0, description="column radius, m")
-    top_clearance_scale: float = Field(default=0.03, gt=0, description="m")
-    top_clearance_heights: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25)
+    top_clearance_scale: float = Field(default=0.005, gt=0, description="m")
     obstacle: float = Field(default=1.0, ge=0, description="weight of the shelf clearance")
     obstacle_scale: float = Field(default=0.01, gt=0, description="m")
     table: float = Field(default=1.0, ge=0)
@@ -296,20 +295,25 @@ def side_approach(
     return np.asarray(funnel), np.asarray(guide)
 
 
-def top_clearance_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) -> Array:
-    """(Ours) the top grasp's cost-to-go for a blocked target, (K, T):
-    w exp(-max(c, 0) / scale) with c the clearance of the vertical column a top-grasping
-    hand and wrist take above the reach target (``top_clearance_heights``, radius
-    ``top_clearance_radius``) to the obstacle boxes. Under the shelf's plate c = 0:
-    the 0.16 s horizon cannot see that the top grasp ends in the plate, and
-    without it the top alternative keeps the weight while its hand rests at the
-    plate's edge."""
-    if not obstacles or w.top_clearance == 0:
+def top_clearance_cost(
+    traj: Trajectory, env: EnvState, w: CostWeights, planner: SideGraspPlanner
+) -> Array:
+    """(Ours) the top grasp's cost-to-go for a blocked target, (K, T), the same at every
+    step: w exp(-max(c, 0) / scale) with c the signed distance (m) of the robot's
+    geoms at the IK joints of a vertical hand on cube A to the shelf's plate and post
+    (``SideGraspPlanner.top_clearance``, for the cube pose of the rollouts' start).
+    Under the plate c < 0 (link 7 is in it): the 0.16 s horizon cannot see that the
+    top grasp ends there, and without it the top alternative kept the weight while
+    its hand rested at the plate's edge."""
+    if w.top_clearance == 0 or not planner.obstacle_geoms:
         return np.zeros(traj.sensor.shape[:2])
-    c = column_clearance(
-        _reach_target(traj, w), w.top_clearance_heights, w.top_clearance_radius, obstacles
-    )
-    return np.asarray(w.top_clearance * np.exp(-np.maximum(c, 0.0) / w.top_clearance_scale))
+    if all(n in env.values for n in CUBE_POSE_SENSORS[:2]):
+        a_pos, a_quat = (np.asarray(env.values[n]) for n in CUBE_POSE_SENSORS[:2])
+    else:
+        a_pos, a_quat = (traj.s(n)[0, 0] for n in CUBE_POSE_SENSORS[:2])
+    c = planner.top_clearance(a_pos, a_quat)
+    value = w.top_clearance * math.exp(-max(c, 0.0) / w.top_clearance_scale)
+    return np.full(traj.sensor.shape[:2], value)
 
 
 def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) -> Array:
@@ -558,10 +562,10 @@ def build_cost(
     Params: ``reach`` takes ``grasp="top" | "side"`` (psi 1 / ``side_psi``)
     or a float ``psi``; every action takes ``collision: bool`` (default
     True) and an ignored ``obj`` name (the scene has one cube to move).
-    ``obstacles``: the shelf's boxes (clearance term, and the top grasp's
-    blocked-column cost-to-go); ``side_planner``: where a side reach aims
-    (its approach gate and joint guide; without it a side reach is the tilt
-    term with the top's hover gate scaled by psi). Raises ``KeyError`` for
+    ``obstacles``: the shelf's boxes (the clearance term); ``side_planner``:
+    where a side reach aims (its approach funnel and joint guide) and whether
+    a top grasp is blocked (the top reach's cost-to-go); without it a side
+    reach is the tilt term with the top's hover gate scaled by psi. Raises ``KeyError`` for
     unknown actions and ``ValueError`` for unknown params, both naming the
     valid ones.
     """
@@ -577,14 +581,13 @@ def build_cost(
     term: _Term
     if spec.action == "reach":
         grasp, psi = _grasp(params, w)
-        planner = side_planner if grasp == "side" else None
 
         def term(t: Trajectory, e: EnvState) -> Array:
-            side = side_plan_for(t, e, planner) if planner is not None else None
-            cost = reach_cost(t, e, psi, w, side)
+            if side_planner is None:
+                return reach_cost(t, e, psi, w)
             if grasp == "top":
-                cost = cost + top_clearance_cost(t, w, obstacles)
-            return cost
+                return reach_cost(t, e, psi, w) + top_clearance_cost(t, e, w, side_planner)
+            return reach_cost(t, e, psi, w, side_plan_for(t, e, side_planner))
 
     elif spec.action == "pick":
 

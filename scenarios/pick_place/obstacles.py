@@ -78,13 +78,3 @@ def clearance(points: Array, radii: Array, boxes: tuple[Box, ...]) -> Array:
         axis=-1,
     )
     return np.asarray(d.min(axis=-1) - np.asarray(radii, float))
-
-
-def column_clearance(
-    target: Array, heights: tuple[float, ...], radius: float, boxes: tuple[Box, ...]
-) -> Array:
-    """Clearance (m) of a vertical column above ``target`` (..., 3) to the boxes, (...,):
-    the least over points at ``heights`` (m) above it, each with ``radius``. The space a
-    vertical (top-grasp) hand and its wrist take above the grasp point."""
-    pts = np.stack([target + np.array([0.0, 0.0, h]) for h in heights], axis=-2)
-    return np.asarray(clearance(pts, np.full(len(heights), radius), boxes).min(axis=-1))

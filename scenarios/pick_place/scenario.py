@@ -54,10 +54,12 @@ from .scene import (
     SENSOR_EE_ZAXIS,
     SENSOR_FINGER_LEFT_POS,
     SENSOR_FINGER_RIGHT_POS,
+    SHELF_OBSTACLE_GEOMS,
     STICK,
     SceneConfig,
     build_rollout_model,
     build_world_model,
+    robot_geoms,
     sensor_layout,
 )
 from .side_grasp import SideGraspPlanner, SidePlannerConfig
@@ -161,14 +163,7 @@ class PickPlaceWorld:
         self.layout = sensor_layout(self.model)
         m = self.model
         self._stick_geom = m.geom("stick_geom").id
-        robot_bodies = {m.body(n).id for n in ("link0",)}
-        for i in range(m.nbody):
-            name = m.body(i).name
-            if name.startswith("link") or name in ("hand", "finger_left", "finger_right"):
-                robot_bodies.add(i)
-        self._robot_geoms = frozenset(
-            g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in robot_bodies
-        )
+        self._robot_geoms = frozenset(robot_geoms(m))
         self._cube_adr = {
             CUBE_A: int(m.joint(f"{CUBE_A}_joint").qposadr[0]),
             CUBE_B: int(m.joint(f"{CUBE_B}_joint").qposadr[0]),
@@ -307,7 +302,7 @@ class PickPlaceScenario:
         self.side_planner = SideGraspPlanner(
             self.rollout_model,
             np.array(HOME_Q),
-            self.obstacles,
+            SHELF_OBSTACLE_GEOMS,
             SidePlannerConfig(
                 psi=w.side_psi,
                 standoff=w.side_standoff,

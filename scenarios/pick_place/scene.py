@@ -108,7 +108,7 @@ class SceneConfig(BaseModel):
     cube_friction: tuple[float, float, float] = (1.0, 0.005, 0.0001)
     cube_a_xy: tuple[float, float] = (0.0, -0.05)
     cube_b_xy: tuple[float, float] = (0.0, 0.2)
-    shelf_xy: tuple[float, float] = (0.0, -0.3)
+    shelf_xy: tuple[float, float] = (0.0, -0.4)
     shelf_size: tuple[float, float] = (0.14, 0.16)
     shelf_height: float = Field(default=0.1, gt=0, description="stand top above the table, m")
     plate_clearance: float = Field(
@@ -227,6 +227,23 @@ def _box(
     )
     _set_bits(g, bits)
     return g
+
+
+#: The shelf's geoms above its stand, which the arm must clear.
+SHELF_OBSTACLE_GEOMS: tuple[str, ...] = ("shelf_plate", "shelf_post")
+
+
+def robot_geoms(model: mujoco.MjModel) -> list[int]:
+    """Ids of the robot's collision geoms (links, hand and fingers), whatever their contact
+    bits in this model variant."""
+    robot = {"hand", "finger_left", "finger_right"}
+    out = []
+    for g in range(model.ngeom):
+        body = model.body(int(model.geom_bodyid[g])).name
+        visual = int(model.geom_group[g]) >= 2 and model.geom_contype[g] == 0
+        if (body.startswith("link") or body in robot) and not visual:
+            out.append(g)
+    return out
 
 
 def _add_static(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:

@@ -1,4 +1,5 @@
-"""Where the side grasp takes cube A from: approach, grasp and pre-grasp joints (IK).
+"""Where the side grasp takes cube A from (approach, grasp and pre-grasp joints, by IK),
+and whether a top grasp of it is clear of the shelf.
 
 The side alternative of ``reach`` (C_reach with psi < 1) needs the hand
 tilted 60 degrees from the vertical and, on this arm, joint 5 turned by
@@ -16,12 +17,17 @@ fingers closing along the other horizontal face normal. For each, IK
 back along the approach, and the joints that hold cube A (turned like B,
 up to the cube's 90-degree symmetry) at the pre-place point above B. A
 candidate is kept if every pose is reached, stays ``room`` inside the
-joint limits, and the robot's clearance points (obstacles.py) clear the
-obstacle boxes in the three poses and along the joint-space line from home
-to the pre-grasp. The kept candidate with the least joint travel, home ->
-pre-grasp plus grasp -> pre-place (the carry), wins; its carry term keeps
+joint limits, and the robot's geoms clear the obstacle geoms (signed
+distances, ``mj_geomDistance``) in the grasp and pre-grasp poses and along
+the joint-space line from home to the pre-grasp. The kept candidate with
+the least joint travel, home -> pre-grasp plus grasp -> pre-place (the
+carry), wins; its carry term keeps
 the planner from a grasp that cannot bring cube A to B without turning the
 hand about the vertical.
+
+``top_clearance`` answers the top alternative's question the same way: the
+signed distance of the robot's geoms, at the IK joints of a vertical hand on
+cube A, to the obstacles (negative under the plate, where link 7 is in it).
 
 Plans depend on the cube poses only, rounded to ``key_pos`` m and
 ``key_yaw`` rad (the plan is computed from the rounded poses), and the home
@@ -43,8 +49,7 @@ from ..base import Array
 from .arm import ARM_JOINTS, JOINT_LIMITS
 from .geometry import quat_to_mat
 from .ik import ArmIK
-from .obstacles import POINT_RADII, Box, clearance, clearance_points
-from .scene import ARM_POINT_JOINTS
+from .scene import robot_geoms
 
 
 @dataclass(frozen=True)
@@ -74,7 +79,8 @@ class SidePlannerConfig:
     point above cube A's centre (m); place_height: cube A's centre above B's at the
     pre-place point (m); room: joint-limit room the poses keep (rad); hand_back,
     hand_half_width (m): the hand's clearance points; path_samples: checks along
-    home -> pre-grasp; key_pos (m), key_yaw (rad): the cache's rounding."""
+    home -> pre-grasp; distmax: the geom distances looked at (m); key_pos (m),
+    key_yaw (rad): the cache's rounding."""
 
     psi: float = 0.5
     standoff: float = 0.16
@@ -84,6 +90,7 @@ class SidePlannerConfig:
     hand_back: float = 0.0734
     hand_half_width: float = 0.085
     path_samples: int = 8
+    distmax: float = 0.2
     key_pos: float = 0.005
     key_yaw: float = 0.02
 
@@ -103,14 +110,15 @@ class SideGraspPlanner:
     """Plans side grasps for cube poses, cached; thread-safe.
 
     model: a model with the arm (the rollout model); home: (7,) the arm's home
-    joints (rad); obstacles: boxes the robot must clear.
+    joints (rad); obstacle_geoms: names of the geoms the robot must clear (the
+    shelf's plate and post; absent names are skipped).
     """
 
     def __init__(
         self,
         model: mujoco.MjModel,
         home: Array,
-        obstacles: tuple[Box, ...],
+        obstacle_geoms: tuple[str, ...],
         cfg: SidePlannerConfig | None = None,
         limits: tuple[tuple[float, float], ...] = JOINT_LIMITS,
     ) -> None:
@@ -118,14 +126,16 @@ class SideGraspPlanner:
         if not 0.0 <= self.cfg.psi < 1.0:
             raise ValueError(f"side psi must be in [0, 1), got {self.cfg.psi}")
         self.home = np.asarray(home, float).reshape(len(ARM_JOINTS))
-        self.obstacles = obstacles
+        self.obstacle_geoms = obstacle_geoms
         self.ik = ArmIK(model, limits)
         lim = np.asarray(limits, float)
         self._lo, self._hi = lim[:, 0] + self.cfg.room, lim[:, 1] - self.cfg.room
-        self._bodies = [int(model.joint(j).bodyid[0]) for j in ARM_POINT_JOINTS]
-        self._radii = np.asarray(POINT_RADII)
+        self._robot_geoms = robot_geoms(model)
+        names = {model.geom(i).name for i in range(model.ngeom)}
+        self._obstacle_geoms = [model.geom(n).id for n in obstacle_geoms if n in names]
         self._lock = threading.Lock()
         self._cache: dict[tuple[int, ...], SideGrasp | None] = {}
+        self._top_cache: dict[tuple[int, ...], float] = {}
 
     def _key(self, a_pos: Array, a_yaw: float, b_pos: Array, b_yaw: float) -> tuple[int, ...]:
         c = self.cfg
@@ -149,12 +159,55 @@ class SideGraspPlanner:
                 self._cache[key] = self._plan(a, key[6] * c.key_yaw, b, key[7] * c.key_yaw)
             return self._cache[key]
 
-    def _clear(self, q: Array) -> bool:
-        pts = self.ik.body_positions(q, self._bodies)
-        p, rot = self.ik.forward(q)
+    def top_clearance(self, a_pos: Array, a_quat: Array) -> float:
+        """The clearance (m) of the top grasp of cube A at (a_pos (3,), a_quat (4,)) to the
+        obstacles: the gripper axis down, the fingers along either horizontal face normal,
+        the robot's geoms at the IK joints; the larger of the two faces, -inf if neither
+        pose is reached within the joint limits. Cached like ``plan``."""
         c = self.cfg
-        cp = clearance_points(pts[0], pts[1], pts[2], p, rot, c.hand_back, c.hand_half_width)
-        return bool(clearance(cp, self._radii, self.obstacles).min() > 0.0)
+        pos_key = tuple(round(float(x) / c.key_pos) for x in a_pos)
+        key = (*pos_key, round(_wrap_quarter(_yaw(a_quat)) / c.key_yaw))
+        with self._lock:
+            if key not in self._top_cache:
+                if len(self._top_cache) > 256:
+                    self._top_cache.clear()
+                a = np.array(key[:3], float) * c.key_pos
+                self._top_cache[key] = self._top(a, key[3] * c.key_yaw)
+            return self._top_cache[key]
+
+    def _top(self, a_pos: Array, a_yaw: float) -> float:
+        target = a_pos + np.array([0.0, 0.0, self.cfg.reach_offset])
+        down = np.array([0.0, 0.0, -1.0])
+        best = -np.inf
+        for k in range(2):
+            az = a_yaw + k * math.pi / 2
+            y = np.array([math.cos(az), math.sin(az), 0.0])
+            for sign in (1.0, -1.0):
+                seed = self.home.copy()
+                if sign < 0:
+                    seed[6] -= math.pi if seed[6] > 0 else -math.pi
+                r = self.ik.solve(target, down, sign * y, seed)
+                q = r.q
+                if r.ok() and np.all(q >= self._lo) and np.all(q <= self._hi):
+                    best = max(best, self._clearance(q))
+        return float(best)
+
+    def _clearance(self, q: Array) -> float:
+        """The least signed distance (m) between the robot's geoms at joints q and the
+        obstacle geoms (``mj_geomDistance`` on the model's own shapes, whatever their
+        contact bits), at most ``distmax``; +inf without obstacle geoms."""
+        if not self._obstacle_geoms:
+            return math.inf
+        self.ik.forward(q)
+        m, d = self.ik.model, self.ik.data
+        best = self.cfg.distmax
+        for g in self._robot_geoms:
+            for o in self._obstacle_geoms:
+                best = min(best, mujoco.mj_geomDistance(m, d, g, o, self.cfg.distmax, None))
+        return float(best)
+
+    def _clear(self, q: Array) -> bool:
+        return self._clearance(q) > 0.0
 
     def _feasible(self, q: Array) -> bool:
         return bool(np.all(q >= self._lo) and np.all(q <= self._hi)) and self._clear(q)
