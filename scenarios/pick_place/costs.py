@@ -173,6 +173,9 @@ class CostWeights(BaseModel):
     side_gate_near: float = Field(
         default=0.03, gt=0, description="distance off the approach line to go via pre-grasp, m"
     )
+    side_gate_dead: float = Field(
+        default=0.01, ge=0, description="distance off the approach line that is free, m"
+    )
     side_guide: float = Field(
         default=1.0, ge=0, description="weight of the side joint-space guide, 1/rad^2"
     )
@@ -271,7 +274,10 @@ def side_approach(
     to the reach target.
 
     With s the distance back along the planned approach, l the distance off
-    its line and f = min(l / ``side_gate_near``, 1): the distance is
+    its line and f = clip((l - ``side_gate_dead``) / ``side_gate_near``, 0, 1)
+    (a centimetre off the line is free: the open fingers leave 1.5 cm either
+    side of the cube, and a hand that cannot line up exactly stalled 2 cm
+    short, where f > 0 made every step in cost more): the distance is
     (1 - f) s + f (|p_ee - p_pre| + standoff), so s on the line and the way
     through the pre-grasp point p_pre off it (the top's hover gate along the
     approach line: the plate is in the straight way, and a finger coming in
@@ -284,7 +290,7 @@ def side_approach(
     back = -side.approach
     along = offset @ back
     off_line = np.linalg.norm(offset - along[..., None] * back, axis=-1)
-    f = np.clip(off_line / w.side_gate_near, 0, 1)
+    f = np.clip((off_line - w.side_gate_dead) / w.side_gate_near, 0, 1)
     via_pre = np.linalg.norm(offset - side.standoff * back, axis=-1) + side.standoff
     funnel = (1.0 - f) * np.linalg.norm(offset, axis=-1) + f * via_pre
     lam = np.clip(along / side.standoff, 0.0, 1.0)[..., None]
