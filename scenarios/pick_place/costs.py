@@ -327,12 +327,38 @@ def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) 
     (obstacles.py) to the shelf's plate and post, (K, T). The rollout model lets only
     the hand collide; the arm links would pass through the plate in a rollout."""
     elbow, wrist, flange = (traj.s(n) for n in SENSOR_ARM_POINTS)
+    ee = traj.s(SENSOR_EE_POS)
+    if _obstacles_out_of_range(elbow, wrist, flange, ee, w, obstacles):
+        return np.zeros(ee.shape[:2])
     rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
-    pts = clearance_points(
-        elbow, wrist, flange, traj.s(SENSOR_EE_POS), rot, w.hand_back, w.hand_half_width
-    )
+    pts = clearance_points(elbow, wrist, flange, ee, rot, w.hand_back, w.hand_half_width)
     c = clearance(pts, np.asarray(POINT_RADII), obstacles)
     return np.asarray(w.obstacle * np.exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
+
+
+def _obstacles_out_of_range(
+    elbow: Array, wrist: Array, flange: Array, ee: Array, w: CostWeights, obstacles: tuple[Box, ...]
+) -> bool:
+    """Whether every clearance point clears every box by more than 6 ``obstacle_scale``
+    (each term below 0.0025 ``obstacle``), from a bound on the four sensor points
+    (K, T, 3) alone: no point of a box is nearer its centre than its half-diagonal, the
+    hand's points lie within |(hand_back, hand_half_width)| of the grasp point and the
+    forearm's middle within half the elbow-wrist distance of either end."""
+    hand = math.hypot(w.hand_back, w.hand_half_width)
+    r = max(POINT_RADII)
+    for b in obstacles:
+        c = np.asarray(b.centre)
+        reach = float(np.linalg.norm(b.half)) + r + 6 * w.obstacle_scale
+        d_e, d_w = (np.linalg.norm(p - c, axis=-1) for p in (elbow, wrist))
+        d_f = np.linalg.norm(flange - c, axis=-1)
+        d_h = np.linalg.norm(ee - c, axis=-1) - hand
+        d_m = np.minimum(d_e, d_w) - 0.5 * np.linalg.norm(elbow - wrist, axis=-1)
+        if (
+            float(np.minimum(np.minimum(d_e, d_w), np.minimum(d_f, np.minimum(d_h, d_m))).min())
+            <= reach
+        ):
+            return False
+    return True
 
 
 def side_plan_for(traj: Trajectory, env: EnvState, planner: SideGraspPlanner) -> SideGrasp | None:
