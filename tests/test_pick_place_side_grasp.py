@@ -196,7 +196,7 @@ def test_top_clearance_and_obstacle_costs(scenario: PickPlaceScenario) -> None:
 def test_seeded_shelf_episode_grasps_from_the_side(scenario: PickPlaceScenario) -> None:
     # seed 1: cube A on the stand under the plate; the top alternative's column is
     # blocked, the side alternative takes the weight, grasps tilted 60 degrees and
-    # places it on B (10.3 s sim; the same episode over the stack, `up --case shelf`)
+    # places it on B (6.0 s sim; the same episode over the stack, `up --case shelf`)
     r = run_pick_place(
         scenario, scenario.start("shelf", 1), PickPlaceAipSource(), seed=1, timeout=15.0
     )
