@@ -308,8 +308,6 @@ class PickPlaceScenario:
                 standoff=w.side_standoff,
                 reach_offset=w.reach_offset,
                 place_height=w.preplace_height,
-                hand_back=w.hand_back,
-                hand_half_width=w.hand_half_width,
             ),
             w.joint_limits,
         )

@@ -21,9 +21,8 @@ joint limits, and the robot's geoms clear the obstacle geoms (signed
 distances, ``mj_geomDistance``) in the grasp and pre-grasp poses and along
 the joint-space line from home to the pre-grasp. The kept candidate with
 the least joint travel, home -> pre-grasp plus grasp -> pre-place (the
-carry), wins; its carry term keeps
-the planner from a grasp that cannot bring cube A to B without turning the
-hand about the vertical.
+carry), wins; its carry term keeps the planner from a grasp that cannot
+bring cube A to B without turning the hand about the vertical.
 
 ``top_clearance`` answers the top alternative's question the same way: the
 signed distance of the robot's geoms, at the IK joints of a vertical hand on
@@ -77,18 +76,15 @@ class SideGrasp:
 class SidePlannerConfig:
     """psi: |cos| of the gripper axis to the vertical; standoff (m); reach_offset: grasp
     point above cube A's centre (m); place_height: cube A's centre above B's at the
-    pre-place point (m); room: joint-limit room the poses keep (rad); hand_back,
-    hand_half_width (m): the hand's clearance points; path_samples: checks along
-    home -> pre-grasp; distmax: the geom distances looked at (m); key_pos (m),
-    key_yaw (rad): the cache's rounding."""
+    pre-place point (m); room: joint-limit room the poses keep (rad); path_samples:
+    checks along home -> pre-grasp; distmax: the geom distances looked at (m);
+    key_pos (m), key_yaw (rad): the cache's rounding."""
 
     psi: float = 0.5
     standoff: float = 0.16
     reach_offset: float = -0.005
     place_height: float = 0.055
     room: float = 0.1
-    hand_back: float = 0.0734
-    hand_half_width: float = 0.085
     path_samples: int = 8
     distmax: float = 0.2
     key_pos: float = 0.005
