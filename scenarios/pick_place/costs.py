@@ -307,16 +307,13 @@ def top_clearance_cost(
     """(Ours) the top grasp's cost-to-go for a blocked target, (K, T), the same at every
     step: w exp(-max(c, 0) / scale) with c the signed distance (m) of the robot's
     geoms at the IK joints of a vertical hand on cube A to the shelf's plate and post
-    (``SideGraspPlanner.top_clearance``, for the cube pose of the rollouts' start).
+    (``SideGraspPlanner.top_clearance``, for ``start_cube_poses``).
     Under the plate c < 0 (link 7 is in it): the 0.16 s horizon cannot see that the
     top grasp ends there, and without it the top alternative kept the weight while
     its hand rested at the plate's edge."""
     if w.top_clearance == 0 or not planner.obstacle_geoms:
         return np.zeros(traj.sensor.shape[:2])
-    if all(n in env.values for n in CUBE_POSE_SENSORS[:2]):
-        a_pos, a_quat = (np.asarray(env.values[n]) for n in CUBE_POSE_SENSORS[:2])
-    else:
-        a_pos, a_quat = (traj.s(n)[0, 0] for n in CUBE_POSE_SENSORS[:2])
+    a_pos, a_quat, _, _ = start_cube_poses(traj, env)
     c = planner.top_clearance(a_pos, a_quat)
     value = w.top_clearance * math.exp(-max(c, 0.0) / w.top_clearance_scale)
     return np.full(traj.sensor.shape[:2], value)
@@ -361,16 +358,21 @@ def _obstacles_out_of_range(
     return True
 
 
-def side_plan_for(traj: Trajectory, env: EnvState, planner: SideGraspPlanner) -> SideGrasp | None:
-    """The planner's side grasp for the cube poses of the rollouts' start state: from
+def start_cube_poses(traj: Trajectory, env: EnvState) -> tuple[Array, Array, Array, Array]:
+    """Cube A's and B's positions (3,) and quaternions (4,) at the rollouts' start: from
     ``env`` (``CUBE_POSE_SENSORS``, as the world and the bridge's State extras carry
-    them), so that every slice of a batch and every process plans for the same
-    poses; without them, the first sample's first step."""
+    them), so that every slice of a batch and every process plans for the same poses;
+    without them, the first sample's first step."""
     if all(n in env.values for n in CUBE_POSE_SENSORS):
         a_pos, a_quat, b_pos, b_quat = (np.asarray(env.values[n]) for n in CUBE_POSE_SENSORS)
     else:
         a_pos, a_quat, b_pos, b_quat = (traj.s(n)[0, 0] for n in CUBE_POSE_SENSORS)
-    return planner.plan(a_pos, a_quat, b_pos, b_quat)
+    return a_pos, a_quat, b_pos, b_quat
+
+
+def side_plan_for(traj: Trajectory, env: EnvState, planner: SideGraspPlanner) -> SideGrasp | None:
+    """The planner's side grasp for the cube poses of the rollouts' start state."""
+    return planner.plan(*start_cube_poses(traj, env))
 
 
 def pick_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:

@@ -74,11 +74,6 @@ class ArmIK:
             np.array(self.data.site_xmat[self._site]).reshape(3, 3),
         )
 
-    def body_positions(self, q: Array, bodies: Sequence[int]) -> Array:
-        """World positions (len(bodies), 3) of body frames (ids) at joints ``q``."""
-        self.forward(q)
-        return np.array(self.data.xpos[list(bodies)])
-
     def solve(
         self,
         pos: Array,

@@ -4,8 +4,8 @@ The rollout model lets only the hand and fingers collide (scene.py), so the
 arm links would pass through the shelf's plate and post in a rollout while
 the world stops them. The costs therefore measure the clearance of points
 on the arm (elbow, forearm middle, wrist, flange, grasp point and three
-points across the hand) to the boxes, each point with a radius, and the
-side-grasp planner checks its poses with the same points.
+points across the hand) to the boxes, each point with a radius. (The
+side-grasp planner checks its few poses exactly instead, by geom distances.)
 
 Boxes are axis-aligned: centre (3,) and half extents (3,), metres.
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from ..base import Array
 from .geometry import point_box_distance
-from .scene import SceneConfig, shelf_geometry
+from .scene import SHELF_OBSTACLE_GEOMS, SceneConfig, shelf_geometry
 
 #: Radii (m) of the clearance points, in the order of ``clearance_points``: the
 #: built-in Panda's capsules there (arm.LINK_CAPSULES: link 4 at the elbow, link 5's
@@ -37,7 +37,7 @@ class Box:
 def shelf_obstacles(scene: SceneConfig) -> tuple[Box, ...]:
     """The shelf's parts above its stand (plate and post): what the arm links must clear."""
     geo = shelf_geometry(scene)
-    return tuple(Box(*geo[name]) for name in ("shelf_plate", "shelf_post"))
+    return tuple(Box(*geo[name]) for name in SHELF_OBSTACLE_GEOMS)
 
 
 def clearance_points(

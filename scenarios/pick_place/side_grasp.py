@@ -133,26 +133,31 @@ class SideGraspPlanner:
         self._cache: dict[tuple[int, ...], SideGrasp | None] = {}
         self._top_cache: dict[tuple[int, ...], float] = {}
 
-    def _key(self, a_pos: Array, a_yaw: float, b_pos: Array, b_yaw: float) -> tuple[int, ...]:
+    def _key(self, positions: tuple[Array, ...], yaws: tuple[float, ...]) -> tuple[int, ...]:
+        """Cache key: positions (3,) over ``key_pos``, yaws wrapped to the cube's quarter
+        turn over ``key_yaw``."""
         c = self.cfg
-        pos = [round(float(x) / c.key_pos) for x in (*a_pos, *b_pos)]
-        yaws = [round(_wrap_quarter(y) / c.key_yaw) for y in (a_yaw, b_yaw)]
-        return (*pos, *yaws)
+        pos = [round(float(x) / c.key_pos) for p in positions for x in p]
+        return (*pos, *(round(_wrap_quarter(y) / c.key_yaw) for y in yaws))
+
+    def _poses(self, key: tuple[int, ...], n: int) -> tuple[list[Array], list[float]]:
+        """The rounded poses of a key of ``n`` cubes: positions (3,) and yaws (rad)."""
+        c = self.cfg
+        pos = [np.array(key[3 * i : 3 * i + 3], float) * c.key_pos for i in range(n)]
+        return pos, [k * c.key_yaw for k in key[3 * n :]]
 
     def plan(self, a_pos: Array, a_quat: Array, b_pos: Array, b_quat: Array) -> SideGrasp | None:
         """The side grasp for cube A at (a_pos (3,), a_quat (4,)) to be placed on B at
         (b_pos (3,), b_quat (4,)); None if no candidate is feasible."""
-        key = self._key(a_pos, _yaw(a_quat), b_pos, _yaw(b_quat))
+        key = self._key((a_pos, b_pos), (_yaw(a_quat), _yaw(b_quat)))
         with self._lock:
             if key not in self._cache:
                 if len(self._cache) > 256:
                     self._cache.clear()
                 # from the key's rounded poses: a plan is a function of its key alone, so
                 # it does not depend on which pose first reached the key (nor on the process)
-                c = self.cfg
-                a = np.array(key[:3], float) * c.key_pos
-                b = np.array(key[3:6], float) * c.key_pos
-                self._cache[key] = self._plan(a, key[6] * c.key_yaw, b, key[7] * c.key_yaw)
+                (a, b), (a_yaw, b_yaw) = self._poses(key, 2)
+                self._cache[key] = self._plan(a, a_yaw, b, b_yaw)
             return self._cache[key]
 
     def top_clearance(self, a_pos: Array, a_quat: Array) -> float:
@@ -160,15 +165,13 @@ class SideGraspPlanner:
         obstacles: the gripper axis down, the fingers along either horizontal face normal,
         the robot's geoms at the IK joints; the larger of the two faces, -inf if neither
         pose is reached within the joint limits. Cached like ``plan``."""
-        c = self.cfg
-        pos_key = tuple(round(float(x) / c.key_pos) for x in a_pos)
-        key = (*pos_key, round(_wrap_quarter(_yaw(a_quat)) / c.key_yaw))
+        key = self._key((a_pos,), (_yaw(a_quat),))
         with self._lock:
             if key not in self._top_cache:
                 if len(self._top_cache) > 256:
                     self._top_cache.clear()
-                a = np.array(key[:3], float) * c.key_pos
-                self._top_cache[key] = self._top(a, key[3] * c.key_yaw)
+                (a,), (a_yaw,) = self._poses(key, 1)
+                self._top_cache[key] = self._top(a, a_yaw)
             return self._top_cache[key]
 
     def _top(self, a_pos: Array, a_yaw: float) -> float:
@@ -183,9 +186,8 @@ class SideGraspPlanner:
                 if sign < 0:
                     seed[6] -= math.pi if seed[6] > 0 else -math.pi
                 r = self.ik.solve(target, down, sign * y, seed)
-                q = r.q
-                if r.ok() and np.all(q >= self._lo) and np.all(q <= self._hi):
-                    best = max(best, self._clearance(q))
+                if r.ok() and self._in_limits(r.q):
+                    best = max(best, self._clearance(r.q))
         return float(best)
 
     def _clearance(self, q: Array) -> float:
@@ -205,8 +207,12 @@ class SideGraspPlanner:
     def _clear(self, q: Array) -> bool:
         return self._clearance(q) > 0.0
 
+    def _in_limits(self, q: Array) -> bool:
+        """Whether q keeps ``room`` inside every joint limit."""
+        return bool(np.all(q >= self._lo) and np.all(q <= self._hi))
+
     def _feasible(self, q: Array) -> bool:
-        return bool(np.all(q >= self._lo) and np.all(q <= self._hi)) and self._clear(q)
+        return self._in_limits(q) and self._clear(q)
 
     def _solve(
         self, pos: Array, z: Array, y: Array, seeds: list[Array], signs: tuple[float, ...]
