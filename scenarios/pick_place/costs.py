@@ -78,7 +78,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..base import Array, CostFn, CostSpec, EnvState, Trajectory
-from ..rotations import quat_y_axis
+from ..rotations import quat_y_axis, row_norm
 from .arm import JOINT_LIMITS
 from .geometry import (
     abs_cosine,
@@ -211,7 +211,7 @@ class CostWeights(BaseModel):
 
 def gripper_opening(traj: Trajectory, w: CostWeights) -> Array:
     """Fingertip gap over the full opening, (K, T), 0 closed .. 1 open (clipped)."""
-    gap = np.linalg.norm(traj.s(SENSOR_FINGER_LEFT_POS) - traj.s(SENSOR_FINGER_RIGHT_POS), axis=-1)
+    gap = row_norm(traj.s(SENSOR_FINGER_LEFT_POS) - traj.s(SENSOR_FINGER_RIGHT_POS))
     return np.asarray(np.clip(gap / w.max_gap, 0.0, 1.0))
 
 
@@ -233,7 +233,7 @@ def ee_speed(traj: Trajectory) -> Array:
     """Grasp-point speed (K, T) in m/s by finite differences over the horizon
     (step 0 repeats the speed of step 1)."""
     ee = traj.s(SENSOR_EE_POS)
-    v = np.linalg.norm(np.diff(ee, axis=1), axis=-1) / traj.dt
+    v = row_norm(np.diff(ee, axis=1)) / traj.dt
     return np.asarray(np.concatenate([v[:, :1], v], axis=1))
 
 
@@ -252,14 +252,14 @@ def reach_cost(
     ee = traj.s(SENSOR_EE_POS)
     target = _reach_target(traj, w)
     offset = ee - target
-    dist = np.linalg.norm(offset, axis=-1)
+    dist = row_norm(offset)
     cube_axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT))
     cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), cube_axes[..., :, 2])
     slow = ee_speed(traj) * np.exp(-dist / w.reach_slow_scale)
     face = w.face * finger_face_misalignment(traj, cube_axes) if w.face > 0 else 0.0
     cost = w.tilt * np.abs(cos - psi) + face + w.reach_slow * slow
     if side is None:
-        away = np.clip(np.linalg.norm(offset[..., :2], axis=-1) / w.reach_near, 0, 1)
+        away = np.clip(row_norm(offset[..., :2]) / w.reach_near, 0, 1)
         low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
         return np.asarray(cost + w.reach * dist + psi * w.reach_hover * away * low)
     funnel, guide = side_approach(traj, offset, side, w)
@@ -289,10 +289,10 @@ def side_approach(
     """
     back = -side.approach
     along = offset @ back
-    off_line = np.linalg.norm(offset - along[..., None] * back, axis=-1)
+    off_line = row_norm(offset - along[..., None] * back)
     f = np.clip((off_line - w.side_gate_dead) / w.side_gate_near, 0, 1)
-    via_pre = np.linalg.norm(offset - side.standoff * back, axis=-1) + side.standoff
-    funnel = (1.0 - f) * np.linalg.norm(offset, axis=-1) + f * via_pre
+    via_pre = row_norm(offset - side.standoff * back) + side.standoff
+    funnel = (1.0 - f) * row_norm(offset) + f * via_pre
     lam = np.clip(along / side.standoff, 0.0, 1.0)[..., None]
     q_ref = side.q_grasp + lam * (side.q_pre - side.q_grasp)
     n = len(side.q_grasp)
@@ -319,13 +319,32 @@ def top_clearance_cost(
     return np.full(traj.sensor.shape[:2], value)
 
 
-def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) -> Array:
+@dataclass(frozen=True)
+class ArmPoints:
+    """The elbow, wrist, flange and grasp point, (K, T, 4, 3) in m, and their least and
+    greatest coordinates over the batch, (4, 3) each: read once per cost call for the
+    range bounds of the stick and shelf terms."""
+
+    points: Array
+    lo: Array
+    hi: Array
+
+    @classmethod
+    def of(cls, traj: Trajectory) -> ArmPoints:
+        pts = np.stack([traj.s(n) for n in (*SENSOR_ARM_POINTS, SENSOR_EE_POS)], axis=-2)
+        lo, hi = _batch_bounds(pts)
+        return cls(pts, lo, hi)
+
+
+def obstacle_cost(
+    traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...], arm: ArmPoints | None = None
+) -> Array:
     """(Ours) w_obstacle sum_p exp(-max(c_p, 0) / scale) over the robot's clearance points
     (obstacles.py) to the shelf's plate and post, (K, T). The rollout model lets only
     the hand collide; the arm links would pass through the plate in a rollout."""
     elbow, wrist, flange = (traj.s(n) for n in SENSOR_ARM_POINTS)
     ee = traj.s(SENSOR_EE_POS)
-    if _obstacles_out_of_range(elbow, wrist, flange, ee, w, obstacles):
+    if _obstacles_out_of_range(arm or ArmPoints.of(traj), w, obstacles):
         return np.zeros(ee.shape[:2])
     rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
     pts = clearance_points(elbow, wrist, flange, ee, rot, w.hand_back, w.hand_half_width)
@@ -333,29 +352,40 @@ def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) 
     return np.asarray(w.obstacle * np.exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
 
 
-def _obstacles_out_of_range(
-    elbow: Array, wrist: Array, flange: Array, ee: Array, w: CostWeights, obstacles: tuple[Box, ...]
-) -> bool:
+def _obstacles_out_of_range(arm: ArmPoints, w: CostWeights, obstacles: tuple[Box, ...]) -> bool:
     """Whether every clearance point clears every box by more than 6 ``obstacle_scale``
     (each term below 0.0025 ``obstacle``), from a bound on the four sensor points
-    (K, T, 3) alone: no point of a box is nearer its centre than its half-diagonal, the
+    alone: no point of a box is nearer its centre than its half-diagonal, the
     hand's points lie within |(hand_back, hand_half_width)| of the grasp point and the
     forearm's middle within half the elbow-wrist distance of either end."""
     hand = math.hypot(w.hand_back, w.hand_half_width)
     r = max(POINT_RADII)
-    for b in obstacles:
-        c = np.asarray(b.centre)
-        reach = float(np.linalg.norm(b.half)) + r + 6 * w.obstacle_scale
-        d_e, d_w = (np.linalg.norm(p - c, axis=-1) for p in (elbow, wrist))
-        d_f = np.linalg.norm(flange - c, axis=-1)
-        d_h = np.linalg.norm(ee - c, axis=-1) - hand
-        d_m = np.minimum(d_e, d_w) - 0.5 * np.linalg.norm(elbow - wrist, axis=-1)
-        if (
-            float(np.minimum(np.minimum(d_e, d_w), np.minimum(d_f, np.minimum(d_h, d_m))).min())
-            <= reach
-        ):
-            return False
-    return True
+    centres = np.array([b.centre for b in obstacles], float)  # (B, 3)
+    reach = row_norm(np.array([b.half for b in obstacles], float)) + r + 6 * w.obstacle_scale
+    pts, lo, hi = arm.points, arm.lo, arm.hi
+    forearm_half = 0.5 * row_norm(pts[..., 0, :] - pts[..., 1, :])  # (K, T)
+    # first the same bound over the points' bounding boxes (a lower bound of it: most
+    # iterations end here), then point by point
+    d = row_norm(np.maximum(np.maximum(lo[:, None] - centres, centres - hi[:, None]), 0.0))
+    if _obstacle_bound(d, float(forearm_half.max()), hand, reach):
+        return True
+    return _obstacle_bound(
+        row_norm(pts[..., None, :] - centres), forearm_half[..., None], hand, reach
+    )
+
+
+def _batch_bounds(points: Array) -> tuple[Array, Array]:
+    """The least and greatest coordinates (P, 3) of points (K, T, P, 3) over the batch."""
+    flat = points.reshape(-1, *points.shape[-2:])
+    return flat.min(axis=0), flat.max(axis=0)
+
+
+def _obstacle_bound(d: Array, forearm_half: Array | float, hand: float, reach: Array) -> bool:
+    """``_obstacles_out_of_range``'s test from the distances d (..., 4, B) of the elbow,
+    wrist, flange and grasp point to the B box centres (or lower bounds of them)."""
+    forearm = np.minimum(d[..., 0, :], d[..., 1, :]) - forearm_half
+    nearest = np.minimum(np.minimum(d[..., :3, :].min(axis=-2), d[..., 3, :] - hand), forearm)
+    return bool((nearest.reshape(-1, reach.shape[0]).min(axis=0) > reach).all())
 
 
 def start_cube_poses(traj: Trajectory, env: EnvState) -> tuple[Array, Array, Array, Array]:
@@ -378,7 +408,7 @@ def side_plan_for(traj: Trajectory, env: EnvState, planner: SideGraspPlanner) ->
 def pick_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     """C_pick, (K, T): close the gripper while the grasp point stays, at rest, at the
     reach target."""
-    dist = np.linalg.norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w), axis=-1)
+    dist = row_norm(traj.s(SENSOR_EE_POS) - _reach_target(traj, w))
     return np.asarray(
         w.gripper * gripper_opening(traj, w) + w.pick_reach * dist + w.pick_still * ee_speed(traj)
     )
@@ -387,11 +417,11 @@ def pick_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
 def preplace_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     """C_preplace = C_dist + C_ori (+ keep-closed term), (K, T)."""
     target = traj.s(SENSOR_CUBE_B_POS) + np.array([0.0, 0.0, w.preplace_height])
-    dist = np.linalg.norm(traj.s(SENSOR_CUBE_A_POS) - target, axis=-1)
+    dist = row_norm(traj.s(SENSOR_CUBE_A_POS) - target)
     ori = symmetric_orientation_error(traj.s(SENSOR_CUBE_A_QUAT), traj.s(SENSOR_CUBE_B_QUAT))
     hold = gripper_opening(traj, w)
     a = traj.s(SENSOR_CUBE_A_POS)
-    d_xy = np.linalg.norm(a[..., :2] - target[..., :2], axis=-1)
+    d_xy = row_norm(a[..., :2] - target[..., :2])
     away = d_xy / w.preplace_near
     if w.preplace_ori_near > 0:
         away = np.maximum(away, ori / w.preplace_ori_near)
@@ -408,7 +438,7 @@ def preplace_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
 def place_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     """C_place, (K, T): open the gripper while cube A stays on cube B's top."""
     target = traj.s(SENSOR_CUBE_B_POS) + np.array([0.0, 0.0, w.cube_edge])
-    dist = np.linalg.norm(traj.s(SENSOR_CUBE_A_POS) - target, axis=-1)
+    dist = row_norm(traj.s(SENSOR_CUBE_A_POS) - target)
     return np.asarray(w.gripper * (1.0 - gripper_opening(traj, w)) + w.place * dist)
 
 
@@ -470,26 +500,49 @@ def stick_gap(
     s, t = segment_segment_closest(flat(starts), flat(ends), flat(a_), flat(b_))
     near = starts + s[..., None] * (ends - starts)
     ahead = np.sum((near - 0.5 * (a_ + b_)) * u, axis=-1)
-    gap_flat = np.linalg.norm(flat(near) - flat(a_ + t[..., None] * (b_ - a_)), axis=-1)
+    gap_flat = row_norm(flat(near) - flat(a_ + t[..., None] * (b_ - a_)))
     in_shadow = ahead > 0
     gap = np.where(in_shadow, gap_flat, dist3)
     weight = np.where(in_shadow, np.exp(-np.maximum(ahead, 0.0) / (speed * shadow)), 1.0)
     return np.asarray(gap), np.asarray(weight)
 
 
-def _stick_out_of_range(
-    starts: Array, ends: Array, radii: Array, centre: Array, w: CostWeights
-) -> bool:
-    """Whether every capsule clears the stick (centre (T, 3)) by more than 6 ``stick_scale``
-    (each term below 0.0025 ``stick``), from a bound that needs no segment
-    pairs: no point of a capsule is nearer the stick's centre than the
-    capsule's midpoint less half its length, nor the stick's points nearer
-    than their centre less the stick's half-length."""
-    mid = 0.5 * (starts + ends)
-    half = 0.5 * np.linalg.norm(ends - starts, axis=-1)
-    d_mid = np.linalg.norm(mid - centre[None, :, None, :], axis=-1)
-    bound = d_mid - half - radii - w.stick_half_length - w.stick_radius
-    return bool(bound.min() > 6 * w.stick_scale)
+def _stick_out_of_range(traj: Trajectory, arm: ArmPoints, centre: Array, w: CostWeights) -> bool:
+    """Whether every capsule of ``robot_capsules`` clears the stick (centre (T, 3)) by more
+    than 6 ``stick_scale`` (each term below 0.0025 ``stick``), from a bound that needs
+    no segment pairs and no capsules: no point of a capsule is nearer the stick's
+    centre than the capsule's midpoint less half its length (the hand's crosswise
+    capsule: its middle ``hand_back`` behind the grasp point along the hand's z axis,
+    ``hand_half_width`` long either side), nor the stick's points nearer than their
+    centre less the stick's half-length."""
+    joints = arm.points
+    hand = joints[..., 3, :] - w.hand_back * traj.s(SENSOR_EE_ZAXIS)
+    mids = np.concatenate(
+        [
+            0.5 * (joints[..., :-1, :] + joints[..., 1:, :]),
+            np.stack([hand, traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)], -2),
+        ],
+        axis=-2,
+    )  # (K, T, 6, 3): the capsules' middles
+    halves = 0.5 * row_norm(joints[..., 1:, :] - joints[..., :-1, :])  # (K, T, 3)
+    less = np.array([w.arm_radius] * 3 + [w.hand_half_width + w.hand_radius, 0.0, 0.0])
+    less += w.stick_half_length + w.stick_radius + 6 * w.stick_scale
+    # first over the middles' and the centres' bounding boxes (a lower bound: most
+    # iterations end here), then middle by middle
+    lo, hi = _batch_bounds(mids)
+    c_lo, c_hi = centre.min(axis=0), centre.max(axis=0)
+    gap = row_norm(np.maximum(np.maximum(lo - c_hi, c_lo - hi), 0.0))  # (6,)
+    gap[:3] -= halves.reshape(-1, 3).max(axis=0)
+    if bool((gap > less).all()):
+        return True
+    d = row_norm(mids - centre[None, :, None, :])
+    d[..., :3] -= halves
+    return bool((d.reshape(-1, 6).min(axis=0) > less).all())
+
+
+def stick_or_obstacles(env: EnvState, w: CostWeights, obstacles: tuple[Box, ...]) -> bool:
+    """Whether ``collision_cost`` has a stick or shelf term to bound."""
+    return (ENV_STICK_POS in env.values and w.stick > 0) or (bool(obstacles) and w.obstacle > 0)
 
 
 def collision_cost(
@@ -497,25 +550,28 @@ def collision_cost(
 ) -> Array:
     """Moving-stick avoidance for the arm, hand and fingertips, table avoidance for the
     fingertips, clearance to the shelf's ``obstacles`` for the arm and hand, (K, T)."""
-    points = np.stack([traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)], axis=-2)
-    cost = np.zeros(points.shape[:2])
+    tips = (traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS))
+    cost = np.zeros(tips[0].shape[:2])
+    arm = ArmPoints.of(traj) if stick_or_obstacles(env, w, obstacles) else None
     stick = stick_prediction(traj, env)
     if stick is not None and w.stick > 0:
         centre, vel = stick
         axis = np.asarray(w.stick_axis, float)
         axis = axis / max(float(np.linalg.norm(axis)), 1e-9) * w.stick_half_length
-        starts, ends, radii = robot_capsules(traj, w)
         a, b = centre - axis, centre + axis
         moving = w.stick_shadow > 0 and float(np.linalg.norm(vel)) > 1e-9
-        if moving or not _stick_out_of_range(starts, ends, radii, centre, w):
+        if moving or arm is None or not _stick_out_of_range(traj, arm, centre, w):
+            starts, ends, radii = robot_capsules(traj, w)
             gap, weight = stick_gap(starts, ends, a, b, vel, w.stick_shadow)
             clear = np.maximum(gap - radii - w.stick_radius, 0.0)
             cost += w.stick * (weight * np.exp(-clear / w.stick_scale)).sum(axis=-1)
     if w.table > 0:
-        h = np.maximum(points[..., 2] - w.table_top, 0.0)
-        cost += w.table * np.exp(-h / w.table_scale).sum(axis=-1)
+        left, right = (
+            np.exp(-np.maximum(p[..., 2] - w.table_top, 0.0) / w.table_scale) for p in tips
+        )
+        cost += w.table * (left + right)
     if obstacles and w.obstacle > 0:
-        cost += obstacle_cost(traj, w, obstacles)
+        cost += obstacle_cost(traj, w, obstacles, arm)
     if w.limits > 0:
         cost += w.limits * joint_limit_margin(traj.qpos, w)
     if w.joint_speed > 0:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..base import Array
-from ..rotations import EPS, phi_axes, quat_to_mat
+from ..rotations import EPS, phi_axes, quat_to_mat, row_norm
 
 __all__ = [
     "EPS",
@@ -41,7 +41,7 @@ def symmetric_orientation_error(q_u: Array, q_v: Array) -> Array:
 def abs_cosine(a: Array, b: Array) -> Array:
     """``|a . b| / (|a| |b|)`` over the last axis, (..., 3) x (..., 3) -> (...,), in [0, 1]."""
     num = np.abs(np.sum(a * b, axis=-1))
-    den = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)
+    den = row_norm(a) * row_norm(b)
     return np.asarray(np.clip(num / np.maximum(den, EPS), 0.0, 1.0))
 
 
@@ -70,12 +70,12 @@ def segment_segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> Arra
     """Shortest distance between the segments [p0, p1] and [q0, q1] (..., 3) (broadcast), (...,)."""
     s, t = segment_segment_closest(p0, p1, q0, q1)
     gap = p0 + s[..., None] * (p1 - p0) - (q0 + t[..., None] * (q1 - q0))
-    return np.asarray(np.linalg.norm(gap, axis=-1))
+    return np.asarray(row_norm(gap))
 
 
 def point_box_distance(p: Array, centre: Array, half: Array) -> Array:
     """Signed distance (m) from points (..., 3) to an axis-aligned box (centre (3,), half
     extents (3,)), (...,): positive outside, negative inside (minus the depth)."""
     q = np.abs(p - np.asarray(centre, float)) - np.asarray(half, float)
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    outside = row_norm(np.maximum(q, 0.0))
     return np.asarray(outside + np.minimum(q.max(axis=-1), 0.0))
