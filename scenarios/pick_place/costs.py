@@ -129,6 +129,9 @@ class CostWeights(BaseModel):
     reach_hover: float = Field(default=5.0, ge=0, description="weight of the top approach")
     reach_hover_height: float = Field(default=0.06, ge=0, description="m above the target")
     reach_near: float = Field(default=0.03, gt=0, description="xy distance to descend, m")
+    reach_hover_far: float = Field(
+        default=40.0, ge=0, description="weight of the top approach beyond reach_near"
+    )
     reach_slow_scale: float = Field(default=0.05, gt=0, description="m")
     gripper: float = Field(default=10.0, ge=0)
     pick_reach: float = Field(default=30.0, ge=0)
@@ -246,7 +249,14 @@ def reach_cost(
 
     Without ``side`` (the top grasp): psi w_hover a max(z_target + hover - z_ee, 0)
     with a = xy distance over ``reach_near`` clipped to 1: come down only once
-    centred over the cube, or a finger pad lands on the cube's top. With a
+    centred over the cube, or a finger pad lands on the cube's top. (Ours) plus
+    psi w_hover_far clip(xy / reach_near - 1, 0, 1) max(...): from one to two
+    ``reach_near`` off the cube the gate grows to w_hover + w_hover_far (45 per m).
+    The hover gate alone (5 per m) is weaker than the reach term's pull down
+    (about 6 per m at a 3 to 4 cm offset): a cube moved beside the descending
+    hand got a finger pad on its edge, and the hand pushed it across the table
+    for 5 to 10 s (reactive seeds 3, 10, 12, 18, 35, 36; seed 14 lost it).
+    Within ``reach_near`` the gate is unchanged, so a centred descent is too. With a
     planned side grasp (``side_grasp``) the distance runs through its
     pre-grasp point instead (``side_approach``)."""
     ee = traj.s(SENSOR_EE_POS)
@@ -259,9 +269,12 @@ def reach_cost(
     face = w.face * finger_face_misalignment(traj, cube_axes) if w.face > 0 else 0.0
     cost = w.tilt * np.abs(cos - psi) + face + w.reach_slow * slow
     if side is None:
-        away = np.clip(row_norm(offset[..., :2]) / w.reach_near, 0, 1)
+        xy = row_norm(offset[..., :2]) / w.reach_near
+        gate = w.reach_hover * np.clip(xy, 0, 1)
+        if w.reach_hover_far > 0:
+            gate = gate + w.reach_hover_far * np.clip(xy - 1.0, 0, 1)
         low = np.maximum(target[..., 2] + w.reach_hover_height - ee[..., 2], 0.0)
-        return np.asarray(cost + w.reach * dist + psi * w.reach_hover * away * low)
+        return np.asarray(cost + w.reach * dist + psi * gate * low)
     funnel, guide = side_approach(traj, offset, side, w)
     return np.asarray(cost + w.reach * funnel + w.side_guide * guide)
 
