@@ -147,6 +147,39 @@ def test_reach_prefers_the_cube_and_the_requested_tilt() -> None:
     assert flat[0, 0] == pytest.approx(w.tilt) and flat[1, 0] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_top_reach_gate_holds_the_hand_up_off_the_cube() -> None:
+    w = costs.CostWeights()
+    top = no_collision("reach", grasp="top")
+    z_target = 1.025 + w.reach_offset
+    low = 0.03  # 3 cm under the hover height
+    z = z_target + w.reach_hover_height - low
+
+    def gate(dx: float) -> float:
+        """The reach cost less its distance term, for the hand dx off the cube (x)."""
+        c = top(traj(state(ee=(dx, 0.0, z))), EnvState())[0, 0]
+        return float(c - w.reach * math.hypot(dx, z - z_target))
+
+    assert gate(0.0) == pytest.approx(0.0, abs=1e-9)
+    # within reach_near: the hover gate alone, linear in the offset
+    assert gate(0.5 * w.reach_near) == pytest.approx(0.5 * w.reach_hover * low)
+    assert gate(w.reach_near) == pytest.approx(w.reach_hover * low)
+    # beyond it the far gate adds its weight over one more reach_near, then stays
+    assert gate(1.5 * w.reach_near) == pytest.approx(
+        (w.reach_hover + 0.5 * w.reach_hover_far) * low
+    )
+    full = (w.reach_hover + w.reach_hover_far) * low
+    assert gate(2 * w.reach_near) == pytest.approx(full)
+    assert gate(4 * w.reach_near) == pytest.approx(full)
+    # the far gate outweighs the reach term's pull down at a 3.6 cm offset: going up the
+    # 3 cm to the hover height lowers the cost; with the hover gate alone it raised it
+    pair = traj(state(ee=(0.036, 0.0, z)), state(ee=(0.036, 0.0, z + low)))
+    up = top(pair, EnvState())
+    assert up[1, 0] < up[0, 0]
+    spec = CostSpec("reach", {"grasp": "top", "collision": False})
+    alone = costs.build_cost(spec, costs.CostWeights(reach_hover_far=0.0))(pair, EnvState())
+    assert alone[1, 0] > alone[0, 0]
+
+
 def test_pick_place_and_preplace() -> None:
     w = costs.CostWeights()
     at = (0.0, 0.0, 1.025 + w.reach_offset)
