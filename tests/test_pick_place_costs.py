@@ -113,6 +113,34 @@ def test_quat_y_axis_is_the_matrix_column() -> None:
     assert quat_y_axis(np.array(yaw(math.pi / 2))) == pytest.approx([-1.0, 0.0, 0.0])
 
 
+def test_row_norm_is_numpy_norm_bit_for_bit() -> None:
+    from m3p2i_aip.scenarios.rotations import row_norm
+
+    rng = np.random.default_rng(2)
+    for d in (1, 2, 3, 4, 7):
+        # strided, as the rollout batches are, and over several magnitudes
+        x = rng.normal(size=(20, 16, d))[:, ::2] * 10.0 ** rng.uniform(-4, 2, size=(20, 8, 1))
+        np.testing.assert_array_equal(row_norm(x), np.linalg.norm(x, axis=-1))
+    assert row_norm(np.array([3.0, 4.0])) == 5.0
+
+
+def test_range_bounds_skip_far_terms_and_match_the_exact_test() -> None:
+    """The stick and shelf terms are skipped only when every point is out of range: the
+    bounding-box test may not skip what the point-by-point test keeps."""
+    w = costs.CostWeights()
+    boxes = (costs.Box((0.0, -0.4, 1.2), (0.1, 0.1, 0.01)),)
+    far = traj(state(ee=(0.5, 0.3, 1.2)))
+    assert costs.obstacle_cost(far, w, boxes)[0, 0] == 0.0
+    near = traj(state(ee=(0.5, 0.3, 1.2)), state(ee=(0.0, -0.4, 1.23)))
+    c = costs.obstacle_cost(near, w, boxes)
+    assert c[1, 0] > 0.1 * w.obstacle  # a sample by the plate keeps the term for the batch
+    stick = {costs.ENV_STICK_POS: np.array([0.5, 0.3, 1.45]), costs.ENV_STICK_VEL: np.zeros(3)}
+    off = {costs.ENV_STICK_POS: np.array([0.5, 3.0, 1.45]), costs.ENV_STICK_VEL: np.zeros(3)}
+    ws = costs.CostWeights(table=0.0, limits=0.0, joint_speed=0.0)
+    assert costs.collision_cost(far, EnvState(values=off), ws)[0, 0] == 0.0
+    assert costs.collision_cost(far, EnvState(values=stick), ws)[0, 0] > 0.0
+
+
 def test_orientation_metric() -> None:
     assert geometry.symmetric_orientation_error(np.array(IDENT), np.array(IDENT)) == pytest.approx(
         0
