@@ -113,6 +113,35 @@ def test_bridge_reset_state_and_commands(scenario: PickPlaceScenario) -> None:
     assert bridge.read_state()[3] == 0.0
 
 
+def test_bridge_hold_keeps_a_held_cube() -> None:
+    """Holding (stale commands) stops the arm but keeps the grip: with the finger channels
+    at zero too the cube fell out of the hand within 0.2 s."""
+    from m3p2i_aip.bench.speed_pick_place import _holding
+
+    bridge = PickPlaceSimBridge()
+    reset(bridge)
+    world = bridge.world
+    assert world is not None
+    _holding(world)  # cube A squeezed between the fingers, in the air
+    squeeze = np.r_[np.full(7, 0.3), -1.5, -1.5]
+    bridge.apply_command(squeeze)
+    bridge.hold()
+    before = world.sensor("ee_pos")
+    bridge.advance(0.5)
+    assert np.abs(world.data.qvel[:7]).max() < 1e-2  # the arm stopped
+    np.testing.assert_allclose(world.sensor("ee_pos"), before, atol=5e-3)  # sags 3 mm
+    gap = world.sensor("cube_a_pos") - world.sensor("ee_pos")
+    assert np.linalg.norm(gap) < 3e-3  # still in the hand
+    # a new episode starts with the fingers idle, not with the last grip
+    reset(bridge)
+    bridge.hold()
+    world = bridge.world
+    assert world is not None
+    q0 = world.data.qpos[7:9].copy()
+    bridge.advance(0.2)
+    np.testing.assert_allclose(world.data.qpos[7:9], q0, atol=1e-4)
+
+
 def test_bridge_refuses_bad_resets_and_keeps_the_episode() -> None:
     bridge = PickPlaceSimBridge()
     reset(bridge)

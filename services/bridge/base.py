@@ -79,7 +79,9 @@ class RobotBridge(ABC):
 
     @abstractmethod
     def hold(self) -> None:
-        """Stop the robot: zero velocity, tools (e.g. suction) off, until the next command."""
+        """Stop the robot until the next command: zero velocity, each tool in its safe
+        state (a suction cup off; a gripper keeps its grip, as the pick-place bridge
+        does, so that a stalled controller does not drop what the robot holds)."""
 
     @abstractmethod
     def reset(self, request: ResetRequest) -> int:

@@ -42,6 +42,7 @@ import logging
 
 import numpy as np
 
+from ...scenarios.pick_place.arm import ARM_JOINTS
 from ...scenarios.pick_place.cases import StartConfig
 from ...scenarios.pick_place.observer import OBSERVED_SENSORS
 from ...scenarios.pick_place.scenario import (
@@ -116,6 +117,12 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
     ``goal_pose``) are refused. Disturbances: ``move_object`` / ``steal`` of
     ``cube_a`` or ``cube_b`` to ``pose`` (x, y, z and, given a quaternion, its
     yaw; without one the cube keeps its yaw), put down flat and at rest.
+
+    ``hold`` (commands older than the bridge's timeout) stops the arm and keeps
+    the fingers' last command: with the finger channels at zero as well the
+    velocity servos stop squeezing and a held cube falls out within 0.2 s. A
+    controller stalled over the timeout (0.13-0.15 s for a new side-grasp plan
+    plus its iteration, in ``--clock realtime``) dropped cube A that way, onto B.
     """
 
     scenario = NAME
@@ -131,6 +138,12 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
         self.moves = 0
 
     # -- RobotBridge ------------------------------------------------------------------
+    def hold(self) -> None:
+        """Zero arm joint velocities; the two finger channels keep their last command."""
+        ctrl = np.zeros(self.nu)
+        ctrl[len(ARM_JOINTS) :] = self._ctrl[len(ARM_JOINTS) :]
+        self._ctrl = ctrl
+
     def read_state(self) -> RobotReading:
         """``qpos (23,)``, ``qvel (21,)``, extras (module table), sim time s."""
         world = self._require_world()
@@ -159,7 +172,7 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
         self.world = world
         self.seed = request.seed
         self.moves = 0
-        self.hold()
+        self._ctrl = np.zeros(self.nu)  # a new episode starts still, the fingers idle
         self.episode += 1
         _log.info(
             "episode %d: case %s seed %d, cube A %s cube B %s",
