@@ -355,10 +355,10 @@ def obstacle_cost(
     """(Ours) w_obstacle sum_p exp(-max(c_p, 0) / scale) over the robot's clearance points
     (obstacles.py) to the shelf's plate and post, (K, T). The rollout model lets only
     the hand collide; the arm links would pass through the plate in a rollout."""
-    elbow, wrist, flange = (traj.s(n) for n in SENSOR_ARM_POINTS)
-    ee = traj.s(SENSOR_EE_POS)
-    if _obstacles_out_of_range(arm or ArmPoints.of(traj), w, obstacles):
-        return np.zeros(ee.shape[:2])
+    arm = arm or ArmPoints.of(traj)
+    if _obstacles_out_of_range(arm, w, obstacles):
+        return np.zeros(arm.points.shape[:2])
+    elbow, wrist, flange, ee = (arm.points[..., i, :] for i in range(4))
     rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
     pts = clearance_points(elbow, wrist, flange, ee, rot, w.hand_back, w.hand_half_width)
     c = clearance(pts, np.asarray(POINT_RADII), obstacles)
@@ -553,11 +553,6 @@ def _stick_out_of_range(traj: Trajectory, arm: ArmPoints, centre: Array, w: Cost
     return bool((d.reshape(-1, 6).min(axis=0) > less).all())
 
 
-def stick_or_obstacles(env: EnvState, w: CostWeights, obstacles: tuple[Box, ...]) -> bool:
-    """Whether ``collision_cost`` has a stick or shelf term to bound."""
-    return (ENV_STICK_POS in env.values and w.stick > 0) or (bool(obstacles) and w.obstacle > 0)
-
-
 def collision_cost(
     traj: Trajectory, env: EnvState, w: CostWeights, obstacles: tuple[Box, ...] = ()
 ) -> Array:
@@ -565,7 +560,7 @@ def collision_cost(
     fingertips, clearance to the shelf's ``obstacles`` for the arm and hand, (K, T)."""
     tips = (traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS))
     cost = np.zeros(tips[0].shape[:2])
-    arm = ArmPoints.of(traj) if stick_or_obstacles(env, w, obstacles) else None
+    arm: ArmPoints | None = None  # read once for the stick's and the shelf's range bounds
     stick = stick_prediction(traj, env)
     if stick is not None and w.stick > 0:
         centre, vel = stick
@@ -573,7 +568,11 @@ def collision_cost(
         axis = axis / max(float(np.linalg.norm(axis)), 1e-9) * w.stick_half_length
         a, b = centre - axis, centre + axis
         moving = w.stick_shadow > 0 and float(np.linalg.norm(vel)) > 1e-9
-        if moving or arm is None or not _stick_out_of_range(traj, arm, centre, w):
+        far = False  # a moving stick is always charged (its shadow reaches ahead)
+        if not moving:
+            arm = ArmPoints.of(traj)
+            far = _stick_out_of_range(traj, arm, centre, w)
+        if not far:
             starts, ends, radii = robot_capsules(traj, w)
             gap, weight = stick_gap(starts, ends, a, b, vel, w.stick_shadow)
             clear = np.maximum(gap - radii - w.stick_radius, 0.0)
