@@ -44,7 +44,7 @@ def measure_state(
     scenario: PickPlaceScenario, world: PickPlaceWorld, iterations: int, nthread: int
 ) -> dict[str, float]:
     """Median iteration ms, limit ms and their ratio for one pick-place state."""
-    bound = scenario.skills(SPECS)
+    bound = scenario.skills(scenario.sampled(SPECS))
     state0 = scenario.rollout_state(world)
     return measure_controller(
         scenario, bound.alternatives, bound.costs, state0, world.env(), iterations, nthread

@@ -198,7 +198,7 @@ def run_pick_place(
             if not specs:
                 log.warning("plan source gave no alternatives at t=%.2f s", world.time)
                 break
-            bound = scenario.skills(specs)
+            bound = scenario.skills(scenario.sampled(specs))
             keys = tuple(a.key for a in bound.alternatives)
             if keys != last_keys:
                 plans.append(

@@ -101,6 +101,41 @@ def test_new_alternative_starts_from_blended_mean_and_old_is_forgotten():
     assert "a" not in c.means
 
 
+def test_noise_scale_scales_the_alternatives_noise():
+    """Same sampler stream: an alternative at noise_scale 0.5 deviates half as much from
+    its mean as at 1; a wide scale is still clipped to the bounds; 0 is refused."""
+    wide = cfg(u_min=[-100.0], u_max=[100.0])
+    plain, _ = M3P2I(wide, seed=5).sample([Alternative("a")])
+    half, _ = M3P2I(wide, seed=5).sample([Alternative("a", noise_scale=0.5)])
+    np.testing.assert_allclose(half, 0.5 * plain)
+    assert np.abs(plain).max() > 1.0
+    clipped, _ = M3P2I(cfg(), seed=5).sample([Alternative("a", noise_scale=10.0)])
+    assert np.abs(clipped).max() <= 3.0
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="noise_scale"):
+            Alternative("a", noise_scale=bad)
+
+
+def test_fine_copy_settles_closer_than_the_wide_alternative_alone():
+    """A wide and a fine alternative on the same cost (the pick-place single-plan copy):
+    the blend ends nearer the optimum than the wide one alone, and converges as fast."""
+    big = cfg(sampler=SamplerConfig(sigma=[2.0]))
+
+    def final_error(alts):
+        c = M3P2I(big, seed=1)
+        ev = quadratic_evaluator({a.key: 1.0 for a in alts})
+        errs = []
+        for i in range(60):
+            r = c.step(alts, ev)
+            if i >= 30:
+                errs.append(abs(r.command[0] - 1.0))
+        return float(np.mean(errs))
+
+    alone = final_error([Alternative("a")])
+    both = final_error([Alternative("a"), Alternative("a~fine", noise_scale=0.2)])
+    assert both < 0.5 * alone
+
+
 def test_diverged_samples_never_reach_the_command():
     c = M3P2I(cfg(), seed=0)
 

@@ -13,6 +13,7 @@ from m3p2i_aip.scenarios.base import CostSpec
 from m3p2i_aip.scenarios.pick_place.scenario import (
     CASES,
     PickPlaceScenario,
+    SamplingConfig,
     StickContacts,
     gripper_bounds,
 )
@@ -105,6 +106,52 @@ def test_plan_source_maps_alternatives() -> None:
     assert [s.key for s in src(0.6, {**start, "reach": 0, "hold": 0})] == ["prePlace"]
     assert [s.key for s in src(0.7, {**start, "hold": 0, "preplace": 0})] == ["place"]
     assert src.runs == 4
+
+
+def test_single_plans_get_a_fine_copy_and_reach_samples_wide(scenario: PickPlaceScenario) -> None:
+    cfg = scenario.cfg.sampling
+    assert cfg.fine is not None and cfg.fine < 1.0 < cfg.scale["reach"]
+    place = scenario.sampled([CostSpec("prePlace", {"obj": "cube"})])
+    assert [s.key for s in place] == ["prePlace(obj=cube)", f"prePlace(noise={cfg.fine},obj=cube)"]
+    bound = scenario.skills(place)
+    assert [a.noise_scale for a in bound.alternatives] == [1.0, cfg.fine]
+    assert bound.alternatives[0].u_min == bound.alternatives[1].u_min  # same fingers
+    # the copy's cost is the action's: the same numbers on the same rollouts
+    traj, env = _held_trajectory(scenario)
+    keys = [a.key for a in bound.alternatives]
+    np.testing.assert_array_equal(bound.costs[keys[0]](traj, env), bound.costs[keys[1]](traj, env))
+    reach = [CostSpec("reach", {"grasp": "top"}), CostSpec("reach", {"grasp": "side"})]
+    assert scenario.sampled(reach) == reach  # two alternatives: the batch stays N = 2
+    assert [a.noise_scale for a in scenario.skills(reach).alternatives] == [cfg.scale["reach"]] * 2
+    own = [CostSpec("place", {"noise": 0.3})]
+    assert scenario.sampled(own) == own
+    assert scenario.skills(own).alternatives[0].noise_scale == 0.3
+    with pytest.raises(ValueError, match="noise"):
+        scenario.skills([CostSpec("place", {"noise": "wide"})])
+    with pytest.raises(ValueError, match="noise_scale"):
+        scenario.skills([CostSpec("place", {"noise": 0})])
+    with pytest.raises(ValueError, match="unknown action 'wave'"):
+        SamplingConfig(scale={"wave": 2.0})
+    with pytest.raises(ValueError, match="must be > 0"):
+        SamplingConfig(scale={"reach": 0.0})
+    off = PickPlaceScenario(scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine=None)}))
+    assert len(off.sampled([CostSpec("pick")])) == 1
+
+
+def _held_trajectory(scenario: PickPlaceScenario):
+    """Three zero-control rollouts from the vanilla start, as a Trajectory, and the env."""
+    from m3p2i_aip.scenarios.base import Trajectory
+    from m3p2i_aip.services.m3p2i.rollout import RolloutBackend
+
+    world = scenario.world(scenario.start("vanilla", 0))
+    cc = scenario.cfg.controller
+    controls = np.zeros((3, cc.horizon, cc.nu))
+    controls[1, :, 0] = 0.5
+    with RolloutBackend.for_controller(scenario.rollout_model, cc, 1, 1) as backend:
+        out = backend.run(scenario.rollout_state(world), controls)
+        dt = backend.dt
+    traj = Trajectory(out.qpos, out.qvel, controls, out.sensor, scenario.layout, dt)
+    return traj, world.env()
 
 
 def test_disturber_moves_cube_a_when_the_gripper_is_near(scenario: PickPlaceScenario) -> None:

@@ -125,7 +125,7 @@ class CostWeights(BaseModel):
     tilt: float = Field(default=3.0, ge=0)
     face: float = Field(default=3.0, ge=0, description="weight of the finger-face alignment")
     reach_offset: float = Field(default=-0.005, description="reach target above cube A, m")
-    reach_slow: float = Field(default=1.0, ge=0, description="weight of ee speed near the cube")
+    reach_slow: float = Field(default=0.5, ge=0, description="weight of ee speed near the cube")
     reach_hover: float = Field(default=5.0, ge=0, description="weight of the top approach")
     reach_hover_height: float = Field(default=0.06, ge=0, description="m above the target")
     reach_near: float = Field(default=0.03, gt=0, description="xy distance to descend, m")
@@ -646,10 +646,10 @@ def _grasp(params: Mapping[str, Any], w: CostWeights) -> tuple[str, float]:
 
 
 _PARAMS: dict[str, frozenset[str]] = {
-    "reach": frozenset({"grasp", "psi", "collision", "obj"}),
-    "pick": frozenset({"collision", "obj"}),
-    "prePlace": frozenset({"collision", "obj"}),
-    "place": frozenset({"collision", "obj"}),
+    "reach": frozenset({"grasp", "psi", "collision", "obj", "noise"}),
+    "pick": frozenset({"collision", "obj", "noise"}),
+    "prePlace": frozenset({"collision", "obj", "noise"}),
+    "place": frozenset({"collision", "obj", "noise"}),
 }
 
 
@@ -663,7 +663,9 @@ def build_cost(
 
     Params: ``reach`` takes ``grasp="top" | "side"`` (psi 1 / ``side_psi``)
     or a float ``psi``; every action takes ``collision: bool`` (default
-    True) and an ignored ``obj`` name (the scene has one cube to move).
+    True), an ignored ``obj`` name (the scene has one cube to move) and
+    ``noise``, the alternative's sampling scale, which the scenario's binding
+    reads and the cost ignores (``PickPlaceScenario.sampled``).
     ``obstacles``: the shelf's boxes (the clearance term); ``side_planner``:
     where a side reach aims (its approach funnel and joint guide) and whether
     a top grasp is blocked (the top reach's cost-to-go); without it a side

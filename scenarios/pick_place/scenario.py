@@ -1,8 +1,8 @@
 """The pick-place bundle: world, rollout model, skills, observer and cases together.
 
 Mirrors ``PushPullScenario``: ``cfg``, ``rollout_model``, ``layout``,
-``world(start)``, ``rollout_state(world)``, ``skills(specs)`` and
-``observe(world)``.
+``world(start)``, ``rollout_state(world)``, ``sampled(specs)``,
+``skills(specs)`` and ``observe(world)``.
 
 The gripper is *commanded by the active action*, not sampled: every
 alternative pins the two finger channels through its own control bounds
@@ -15,6 +15,19 @@ longer, 0.0066 m and 7.7 s). The controller samples only
 the 7 arm joint velocities (rad/s); the finger channels of a sample are the
 action's command. The blended command of alternatives that agree on the
 gripper (reach top + side) keeps that command.
+
+Sampling (ours, ``SamplingConfig``): one noise level does not suit both the
+wide moves and the last centimetres. At the sampler's sigma the hand
+jittered over cube B (cube A at 0.1-0.25 m/s) and came down the last 5 cm
+in 1.2 s on average, while a smaller sigma (0.3 instead of 0.4) slowed the
+reaches and the re-aims of the reactive case. So a plan of one alternative
+(pick, prePlace, place) is sampled as two: the action at the sampler's
+sigma and a copy of it, the same cost, at ``fine`` times sigma; M3P2I's
+blend gives the weight to whichever finds the cheaper controls, the wide
+one on the way and the fine one at the end. This fills the second slot the
+reach (top + side) uses anyway, so the batch is never larger. The reach is
+sampled at ``scale["reach"]`` times sigma (wider: it covers the longest
+distances).
 
 Cases: ``vanilla`` (cube A on the table, no disturbance), ``reactive`` (the
 vanilla start; the loop moves the cubes at run time, see
@@ -30,7 +43,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ...services.m3p2i.config import ControllerConfig, SamplerConfig
 from ...services.m3p2i.controller import Alternative
@@ -75,6 +88,30 @@ GRIPPER_COMMANDS: dict[str, str] = {
 }
 
 
+class SamplingConfig(BaseModel):
+    """How the controller samples the actions, as multiples of the sampler's sigma.
+
+    scale: action -> noise scale of its alternatives (others 1); fine: the noise
+    scale of the copy a plan of a single alternative gets (None: no copy).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    scale: dict[str, float] = Field(default_factory=lambda: {"reach": 1.25})
+    fine: float | None = Field(default=0.6, gt=0)
+
+    @field_validator("scale")
+    @classmethod
+    def _known_positive(cls, v: dict[str, float]) -> dict[str, float]:
+        for action, x in v.items():
+            if action not in GRIPPER_COMMANDS:
+                known = ", ".join(GRIPPER_COMMANDS)
+                raise ValueError(f"unknown action {action!r}; known: {known}")
+            if not x > 0:
+                raise ValueError(f"{action}: the noise scale must be > 0")
+        return v
+
+
 class GripperCommands(BaseModel):
     """Finger velocity commands (ctrl units, see ``ArmConfig.finger_speed_scale``)."""
 
@@ -114,6 +151,7 @@ class PickPlaceConfig(BaseModel):
     weights: CostWeights = CostWeights()
     observer: ObserverConfig = ObserverConfig()
     gripper: GripperCommands = GripperCommands()
+    sampling: SamplingConfig = SamplingConfig()
     controller: ControllerConfig = Field(default_factory=_default_controller)
     control_period: float = Field(default=0.04, gt=0)
 
@@ -342,13 +380,27 @@ class PickPlaceScenario:
         """
         return state_from(self.rollout_model, self._rdata, qpos, qvel, time)
 
+    def sampled(self, specs: Sequence[CostSpec]) -> list[CostSpec]:
+        """The specs the controller samples for a plan's ``specs``: the plan's, and for a
+        plan of one alternative a copy with ``noise`` = ``sampling.fine`` (module
+        docstring) unless that spec sets ``noise`` itself."""
+        out = list(specs)
+        fine = self.cfg.sampling.fine
+        if len(out) == 1 and fine is not None and "noise" not in out[0].params:
+            out.append(CostSpec(out[0].action, {**out[0].params, "noise": fine}))
+        return out
+
     def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
-        """CostSpecs -> alternatives (fingers pinned per action) and their CostFns."""
+        """CostSpecs -> alternatives (fingers pinned per action, noise scale from the
+        spec's ``noise`` param or ``sampling.scale``) and their CostFns."""
         alts: list[Alternative] = []
         costs: dict[str, CostFn] = {}
         for spec in specs:
             lo, hi = gripper_bounds(spec.action, self.cfg)
-            alts.append(Alternative(spec.key, lo, hi))
+            scale = spec.params.get("noise", self.cfg.sampling.scale.get(spec.action, 1.0))
+            if isinstance(scale, bool) or not isinstance(scale, int | float):
+                raise ValueError(f"{spec.key}: noise must be a number, got {scale!r}")
+            alts.append(Alternative(spec.key, lo, hi, float(scale)))
             costs[spec.key] = build_cost(spec, self.weights, self.obstacles, self.side_planner)
         return BoundSkills(alts, costs)
 

@@ -72,6 +72,11 @@ class PushPullScenario:
         qpos, qvel = world_to_rollout(qpos, qvel)
         return state_from(self.rollout_model, self._rdata, qpos, qvel, time)
 
+    def sampled(self, specs: Sequence[CostSpec]) -> list[CostSpec]:
+        """The specs the controller samples for a plan's ``specs``: push-pull samples each
+        skill once, as planned (pick-place adds a fine-noise copy to single plans)."""
+        return list(specs)
+
     def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
         alts: list[Alternative] = []
         costs: dict[str, CostFn] = {}

@@ -5,7 +5,8 @@ The controller owns the sampling distributions and the update rules; an
 worker pool) turns control samples into step costs.
 
 Per iteration, for N alternatives of K samples each:
-  V_k = clip(mu_i + eps_k), the last sample of each alternative noise-free;
+  V_k = clip(mu_i + s_i eps_k), the last sample of each alternative noise-free
+  (s_i the alternative's noise scale, 1 unless it asks otherwise);
   S_i(V_k) = sum_t gamma^t C_i(x_{t,k}, v_{t,k})                     (eq. 7)
   w_i, beta_i from Alg. 2; mu_i = sum_k w_i(V_k) V_k                    (eq. 8-12)
   w~ over all N K samples; u = (1 - alpha_u) u + alpha_u sum_k w~_k V_k (eq. 13-14)
@@ -36,12 +37,19 @@ class Alternative:
 
     key: identity across iterations (its mean and temperature are kept by key);
     u_min / u_max: optional per-alternative control bounds (nu,), inside the
-    controller's bounds (e.g. the push skill fixes the suction channel to 0).
+    controller's bounds (e.g. the push skill fixes the suction channel to 0);
+    noise_scale: the alternative's sampling noise as a multiple of the
+    sampler's sigma (> 0; below 1 for fine corrections, above 1 for wide moves).
     """
 
     key: str
     u_min: tuple[float, ...] | None = None
     u_max: tuple[float, ...] | None = None
+    noise_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.noise_scale > 0 and np.isfinite(self.noise_scale)):
+            raise ValueError(f"alternative {self.key!r}: noise_scale must be > 0")
 
 
 @dataclass(frozen=True)
@@ -189,7 +197,10 @@ class M3P2I:
                 self.betas[alt.key] = self.cfg.beta_init
             block = controls[i * K : (i + 1) * K]
             lo, hi = self._bounds(alt)
-            np.add(eps[i * K : (i + 1) * K], self.means[alt.key], out=block)
+            noise = eps[i * K : (i + 1) * K]
+            if alt.noise_scale != 1.0:
+                noise *= alt.noise_scale
+            np.add(noise, self.means[alt.key], out=block)
             block[-1] = self.means[alt.key]
             np.clip(block, lo, hi, out=block)
             groups.append(Group(alt.key, i * K, (i + 1) * K))

@@ -311,7 +311,7 @@ class ControllerNode(Service):
 
     # -- one iteration ----------------------------------------------------------------
     def _skills(self, alternatives: list[PlanAlternative]) -> tuple[Any, dict[str, CostSpec]]:
-        specs = [CostSpec(a.action, dict(a.params)) for a in alternatives]
+        specs = self.scenario.sampled([CostSpec(a.action, dict(a.params)) for a in alternatives])
         keys = tuple(s.key for s in specs)
         if keys != self._bound_keys or self._bound is None:
             self._bound = self.scenario.skills(specs)
