@@ -20,8 +20,12 @@ from m3p2i_aip.scenarios.pick_place.scene import CUBE_A, CUBE_B
 from m3p2i_aip.schemas import (
     Ack,
     Command,
+    ControllerState,
     Disturbance,
+    InfoRequest,
     Observation,
+    Plan,
+    PlanAlternative,
     ResetReply,
     ResetRequest,
     RobotKeys,
@@ -401,6 +405,33 @@ def test_nodes_reject_and_count_malformed_pick_place_messages() -> None:
 
 
 # -- episodes ---------------------------------------------------------------------------
+def test_controller_state_lists_the_sampled_alternatives() -> None:
+    """A plan of one (prePlace) is sampled as two (the fine copy): ``controller/state``
+    lists both, one weight share each, and the shares sum to 1."""
+    net = MemoryNetwork()
+    bridge = PickPlaceSimBridge()
+    reset(bridge, "vanilla", 1)
+    opts = ControllerOptions(scenario="pick-place", pace="lockstep", remote=False, threads=1)
+    client = net.bus("client")
+    cmds: list[Command] = []
+    client.subscribe(KEYS.cmd, Command, cmds.append, queue_size=16)
+    with ControllerNode(net.bus("ctl"), robot="r1", options=opts, health_period=0):
+        client.publish(KEYS.plan, Plan(
+            robot="r1", episode=bridge.episode, status="action",
+            alternatives=[PlanAlternative(action="prePlace", params={"obj": "cube"}, cost="prePlace")],
+        ))  # fmt: skip
+        client.publish(KEYS.state, to_state(bridge))
+        assert wait_for(lambda: bool(cmds), timeout=20.0)
+        cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
+    fine = PickPlaceScenario().cfg.sampling.fine
+    assert [(a.action, a.params, a.cost) for a in cs.alternatives] == [
+        ("prePlace", {"obj": "cube"}, "prePlace"),
+        ("prePlace", {"obj": "cube", "noise": fine}, "prePlace"),
+    ]
+    assert cs.weight_shares.shape == cs.eta.shape == (2,)
+    assert cs.weight_shares.sum() == pytest.approx(1.0)
+
+
 class Stack:
     """The five pick-place services on one memory network (lock-step, plans synced)."""
 

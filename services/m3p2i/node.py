@@ -4,8 +4,11 @@ Subscriptions: ``m3p2i/<robot>/state`` and ``m3p2i/<robot>/plan``, both handled 
 the transport's thread (the handlers only keep the message and wake the control
 thread; a newer State replaces one not yet taken, so only the latest is used).
 The latest plan's alternatives ``PlanAlternative(action, params)`` become
-``CostSpec(action, params)`` and, through ``scenario.skills``, the
-controller's alternatives and costs. Every new State triggers one M3P2I
+``CostSpec(action, params)`` and, through ``scenario.sampled`` (the specs it
+samples: pick-place adds a fine-noise copy to a plan of one) and
+``scenario.skills``, the controller's alternatives and costs; the
+``controller/state`` reply lists those sampled alternatives, one per weight
+share. Every new State triggers one M3P2I
 iteration on the controller's own thread (never on a bus thread), whose
 command is published on ``m3p2i/<robot>/cmd`` as
 ``Command(ctrl, for_sim_time=state.sim_time, episode=state.episode)``.
@@ -310,13 +313,24 @@ class ControllerNode(Service):
                 self._plan_came.wait(min(remaining, 0.1))
 
     # -- one iteration ----------------------------------------------------------------
-    def _skills(self, alternatives: list[PlanAlternative]) -> tuple[Any, dict[str, CostSpec]]:
+    def _skills(
+        self, alternatives: list[PlanAlternative]
+    ) -> tuple[Any, dict[str, CostSpec], list[PlanAlternative]]:
+        """The bound skills of the alternatives the controller samples for the plan's
+        (``scenario.sampled``: pick-place adds a fine-noise copy to a single
+        alternative), their specs by key, and those alternatives as the
+        ``controller/state`` reply lists them (one per weight share)."""
         specs = self.scenario.sampled([CostSpec(a.action, dict(a.params)) for a in alternatives])
         keys = tuple(s.key for s in specs)
         if keys != self._bound_keys or self._bound is None:
             self._bound = self.scenario.skills(specs)
             self._bound_keys = keys
-        return self._bound, {s.key: s for s in specs}
+        cost = {a.action: a.cost for a in alternatives}
+        sampled = [
+            PlanAlternative(action=s.action, params=dict(s.params), cost=cost[s.action])
+            for s in specs
+        ]
+        return self._bound, {s.key: s for s in specs}, sampled
 
     def _publish(self, state: State, ctrl: Array) -> None:
         assert self._cmd is not None
@@ -354,7 +368,7 @@ class ControllerNode(Service):
             return zero
         alternatives = list(plan.alternatives)
         t0 = time.perf_counter()
-        bound, specs = self._skills(alternatives)
+        bound, specs, sampled = self._skills(alternatives)
         state0 = self.scenario.rollout_state_from(state.qpos, state.qvel, state.sim_time)
         env = env_from_extras(dict(state.extras), state.sim_time)
         self.pool.bind(state0, env, bound.costs, specs, self.spec)
@@ -382,7 +396,7 @@ class ControllerNode(Service):
         with self._lock:
             self.iterations += 1
             self._snapshot = _Snapshot(
-                state.episode, alternatives, r, timings, self._rate_hz, state.sim_time
+                state.episode, sampled, r, timings, self._rate_hz, state.sim_time
             )
         return command
 
