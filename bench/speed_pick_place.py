@@ -3,7 +3,10 @@
 For the default pick-place config (N = 2 alternatives, reach top + side; K
 samples each; T steps) from the start state (``free``: the arm in the
 open) and from a state holding the cube (``holding``: fingers squeezing cube
-A, contacts active), it measures the median controller iteration
+A, contacts active), and for the carry (``carry``: the holding state with the
+prePlace plan, sampled as the action and its fine-noise copy, N = 2; its
+rollouts lift the squeezed cube and cost about twice the reach's), it
+measures the median controller iteration
 (sampling, rollouts, costs, update) and, in the same run, the physical
 limit: the same rollouts by ``mujoco.rollout`` on one thread, no Python in
 the loop, divided by the number of threads.
@@ -27,6 +30,8 @@ SPECS: tuple[CostSpec, ...] = (
     CostSpec("reach", {"grasp": "top"}),
     CostSpec("reach", {"grasp": "side"}),
 )
+#: The carry's plan (one alternative; ``PickPlaceScenario.sampled`` adds its copy).
+CARRY_SPECS: tuple[CostSpec, ...] = (CostSpec("prePlace", {"obj": "cube"}),)
 
 
 def _holding(world: PickPlaceWorld) -> None:
@@ -41,10 +46,14 @@ def _holding(world: PickPlaceWorld) -> None:
 
 
 def measure_state(
-    scenario: PickPlaceScenario, world: PickPlaceWorld, iterations: int, nthread: int
+    scenario: PickPlaceScenario,
+    world: PickPlaceWorld,
+    iterations: int,
+    nthread: int,
+    specs: tuple[CostSpec, ...] = SPECS,
 ) -> dict[str, float]:
-    """Median iteration ms, limit ms and their ratio for one pick-place state."""
-    bound = scenario.skills(scenario.sampled(SPECS))
+    """Median iteration ms, limit ms and their ratio for one pick-place state and plan."""
+    bound = scenario.skills(scenario.sampled(specs))
     state0 = scenario.rollout_state(world)
     return measure_controller(
         scenario, bound.alternatives, bound.costs, state0, world.env(), iterations, nthread
@@ -70,4 +79,6 @@ def run_speed_pick_place(iterations: int = 100, nthread: int | None = None) -> d
     held = scenario.world(scenario.start("vanilla", None))
     _holding(held)
     out["holding"] = measure_state(scenario, held, iterations, n)
+    carry = measure_state(scenario, held, iterations, n, CARRY_SPECS)
+    out["carry"] = {**carry, "alternatives": len(scenario.sampled(CARRY_SPECS))}
     return out

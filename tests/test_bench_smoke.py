@@ -77,7 +77,8 @@ def test_speed_pick_place_smoke():
 
     doc = run_speed_pick_place(iterations=3)
     assert doc["scenario"] == "pick-place" and doc["alternatives"] == 2
-    for state in ("free", "holding"):
+    for state in ("free", "holding", "carry"):
         row = doc[state]
         assert row["iteration_ms_median"] > 0 and row["limit_ms"] > 0
         assert row["ratio_to_limit"] > 0.5
+    assert doc["carry"]["alternatives"] == 2  # prePlace and its fine copy

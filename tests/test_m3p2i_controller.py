@@ -116,6 +116,18 @@ def test_noise_scale_scales_the_alternatives_noise():
             Alternative("a", noise_scale=bad)
 
 
+def test_alternatives_may_ask_for_their_own_sample_count():
+    c = M3P2I(cfg(), seed=0)
+    controls, groups = c.sample([Alternative("a", samples=20), Alternative("b")])
+    assert [(g.key, g.start, g.stop) for g in groups] == [("a", 0, 20), ("b", 20, 84)]
+    assert controls.shape == (84, 8, 1)
+    np.testing.assert_array_equal(controls[19], np.clip(c.means["a"], -3, 3))  # noise-free
+    with pytest.raises(ValueError, match="effective-sample band"):
+        c.sample([Alternative("a", samples=5)])
+    with pytest.raises(ValueError, match="samples"):
+        Alternative("a", samples=1)
+
+
 def test_fine_copy_settles_closer_than_the_wide_alternative_alone():
     """A wide and a fine alternative on the same cost (the pick-place single-plan copy):
     the blend ends nearer the optimum than the wide one alone, and converges as fast."""

@@ -24,6 +24,7 @@ from m3p2i_aip.services.loop_pick_place import (
     Disturber,
     run_pick_place,
 )
+from m3p2i_aip.services.m3p2i.controller import M3P2I
 from m3p2i_aip.services.m3p2i.rollout import state_slices
 from m3p2i_aip.services.plan_sources_pick_place import PickPlaceAipSource
 
@@ -136,6 +137,17 @@ def test_single_plans_get_a_fine_copy_and_reach_samples_wide(scenario: PickPlace
         SamplingConfig(scale={"reach": 0.0})
     off = PickPlaceScenario(scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine=None)}))
     assert len(off.sampled([CostSpec("pick")])) == 1
+    half = PickPlaceScenario(
+        scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_share=0.4)})
+    )
+    split = half.sampled([CostSpec("pick")])
+    assert [s.params for s in split] == [{"samples": 60}, {"noise": cfg.fine, "samples": 40}]
+    controls, groups = M3P2I(half.cfg.controller).sample(half.skills(split).alternatives)
+    assert [(g.start, g.stop) for g in groups] == [(0, 60), (60, 100)] and len(controls) == 100
+    with pytest.raises(ValueError, match="sampling.fine_share"):
+        PickPlaceScenario(
+            scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_share=0.1)})
+        )
 
 
 def _held_trajectory(scenario: PickPlaceScenario):

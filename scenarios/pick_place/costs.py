@@ -646,10 +646,10 @@ def _grasp(params: Mapping[str, Any], w: CostWeights) -> tuple[str, float]:
 
 
 _PARAMS: dict[str, frozenset[str]] = {
-    "reach": frozenset({"grasp", "psi", "collision", "obj", "noise"}),
-    "pick": frozenset({"collision", "obj", "noise"}),
-    "prePlace": frozenset({"collision", "obj", "noise"}),
-    "place": frozenset({"collision", "obj", "noise"}),
+    "reach": frozenset({"grasp", "psi", "collision", "obj", "noise", "samples"}),
+    "pick": frozenset({"collision", "obj", "noise", "samples"}),
+    "prePlace": frozenset({"collision", "obj", "noise", "samples"}),
+    "place": frozenset({"collision", "obj", "noise", "samples"}),
 }
 
 
@@ -664,8 +664,8 @@ def build_cost(
     Params: ``reach`` takes ``grasp="top" | "side"`` (psi 1 / ``side_psi``)
     or a float ``psi``; every action takes ``collision: bool`` (default
     True), an ignored ``obj`` name (the scene has one cube to move) and
-    ``noise``, the alternative's sampling scale, which the scenario's binding
-    reads and the cost ignores (``PickPlaceScenario.sampled``).
+    ``noise`` and ``samples``, the alternative's sampling scale and count, which
+    the scenario's binding reads and the cost ignores (``PickPlaceScenario.sampled``).
     ``obstacles``: the shelf's boxes (the clearance term); ``side_planner``:
     where a side reach aims (its approach funnel and joint guide) and whether
     a top grasp is blocked (the top reach's cost-to-go); without it a side

@@ -24,10 +24,13 @@ reaches and the re-aims of the reactive case. So a plan of one alternative
 (pick, prePlace, place) is sampled as two: the action at the sampler's
 sigma and a copy of it, the same cost, at ``fine`` times sigma; M3P2I's
 blend gives the weight to whichever finds the cheaper controls, the wide
-one on the way and the fine one at the end. This fills the second slot the
-reach (top + side) uses anyway, so the batch is never larger. The reach is
-sampled at ``scale["reach"]`` times sigma (wider: it covers the longest
-distances).
+one on the way and the fine one at the end. The batch is then the reach's
+(top + side, 2 K), but the carry's rollouts, lifting the squeezed cube, cost
+about twice the reach's: 37 ms per iteration in-process where the single
+prePlace took 23 ms (``bench speed --scenario pick-place``, ``carry``).
+Splitting K between the two (``fine_share``) keeps the old cost but loses
+most of the gain. The reach is sampled at ``scale["reach"]`` times sigma
+(wider: it covers the longest distances).
 
 Cases: ``vanilla`` (cube A on the table, no disturbance), ``reactive`` (the
 vanilla start; the loop moves the cubes at run time, see
@@ -92,13 +95,19 @@ class SamplingConfig(BaseModel):
     """How the controller samples the actions, as multiples of the sampler's sigma.
 
     scale: action -> noise scale of its alternatives (others 1); fine: the noise
-    scale of the copy a plan of a single alternative gets (None: no copy).
+    scale of the copy a plan of a single alternative gets (None: no copy);
+    fine_share: the copy's share of the alternative's K samples (the action keeps
+    the rest, so the batch stays K); None: K samples each, a batch of 2 K, as
+    the reach's top + side (0.5 is cheaper but slower: reactive seeds 0-11
+    5.68 s against 4.89 s; a copy of 40 beside the action's 100: vanilla
+    4.07 s against 3.78 s).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     scale: dict[str, float] = Field(default_factory=lambda: {"reach": 1.25})
     fine: float | None = Field(default=0.6, gt=0)
+    fine_share: float | None = Field(default=None, gt=0, lt=1)
 
     @field_validator("scale")
     @classmethod
@@ -331,6 +340,7 @@ class PickPlaceScenario:
         self.cfg = cfg or PickPlaceConfig()
         if self.cfg.controller.nu != 9:
             raise ValueError("pick-place controller needs 9 control dimensions (7 arm + 2 fingers)")
+        self._fine_split = self._split_samples()
         self.rollout_model = build_rollout_model(self.cfg.scene, self.cfg.arm)
         self._rdata = mujoco.MjData(self.rollout_model)
         self.layout = sensor_layout(self.rollout_model)
@@ -380,15 +390,40 @@ class PickPlaceScenario:
         """
         return state_from(self.rollout_model, self._rdata, qpos, qvel, time)
 
+    def _split_samples(self) -> tuple[int, int]:
+        """(fine copy, action) sample counts of a single plan; ValueError naming
+        ``sampling.fine_share`` if a part is below the effective-sample band."""
+        c = self.cfg.controller
+        share = self.cfg.sampling.fine_share
+        if share is None:
+            return c.samples_per_alternative, c.samples_per_alternative
+        k_fine = int(round(c.samples_per_alternative * share))
+        k_main = c.samples_per_alternative - k_fine
+        if min(k_fine, k_main) < c.eta_bounds[1]:
+            raise ValueError(
+                f"sampling.fine_share: {share} splits K = {c.samples_per_alternative} into "
+                f"{k_main} + {k_fine} samples; each part needs at least eta_bounds[1] = "
+                f"{c.eta_bounds[1]}"
+            )
+        return k_fine, k_main
+
     def sampled(self, specs: Sequence[CostSpec]) -> list[CostSpec]:
         """The specs the controller samples for a plan's ``specs``: the plan's, and for a
         plan of one alternative a copy with ``noise`` = ``sampling.fine`` (module
-        docstring) unless that spec sets ``noise`` itself."""
+        docstring) unless that spec sets ``noise`` itself; with ``fine_share`` both
+        carry ``samples``, their parts of the K samples."""
         out = list(specs)
-        fine = self.cfg.sampling.fine
-        if len(out) == 1 and fine is not None and "noise" not in out[0].params:
-            out.append(CostSpec(out[0].action, {**out[0].params, "noise": fine}))
-        return out
+        cfg = self.cfg.sampling
+        if len(out) != 1 or cfg.fine is None or "noise" in out[0].params:
+            return out
+        spec = out[0]
+        if cfg.fine_share is None:
+            return [spec, CostSpec(spec.action, {**spec.params, "noise": cfg.fine})]
+        k_fine, k_main = self._fine_split
+        return [
+            CostSpec(spec.action, {**spec.params, "samples": k_main}),
+            CostSpec(spec.action, {**spec.params, "noise": cfg.fine, "samples": k_fine}),
+        ]
 
     def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
         """CostSpecs -> alternatives (fingers pinned per action, noise scale from the
@@ -400,7 +435,10 @@ class PickPlaceScenario:
             scale = spec.params.get("noise", self.cfg.sampling.scale.get(spec.action, 1.0))
             if isinstance(scale, bool) or not isinstance(scale, int | float):
                 raise ValueError(f"{spec.key}: noise must be a number, got {scale!r}")
-            alts.append(Alternative(spec.key, lo, hi, float(scale)))
+            samples = spec.params.get("samples")
+            if samples is not None and (isinstance(samples, bool) or not isinstance(samples, int)):
+                raise ValueError(f"{spec.key}: samples must be an integer, got {samples!r}")
+            alts.append(Alternative(spec.key, lo, hi, float(scale), samples))
             costs[spec.key] = build_cost(spec, self.weights, self.obstacles, self.side_planner)
         return BoundSkills(alts, costs)
 

@@ -4,7 +4,8 @@ The controller owns the sampling distributions and the update rules; an
 ``Evaluator`` (the rollout backend with the scenario's costs, local or on a
 worker pool) turns control samples into step costs.
 
-Per iteration, for N alternatives of K samples each:
+Per iteration, for N alternatives of K samples each (K_i where an alternative
+asks for its own count):
   V_k = clip(mu_i + s_i eps_k), the last sample of each alternative noise-free
   (s_i the alternative's noise scale, 1 unless it asks otherwise);
   S_i(V_k) = sum_t gamma^t C_i(x_{t,k}, v_{t,k})                     (eq. 7)
@@ -39,17 +40,22 @@ class Alternative:
     u_min / u_max: optional per-alternative control bounds (nu,), inside the
     controller's bounds (e.g. the push skill fixes the suction channel to 0);
     noise_scale: the alternative's sampling noise as a multiple of the
-    sampler's sigma (> 0; below 1 for fine corrections, above 1 for wide moves).
+    sampler's sigma (> 0; below 1 for fine corrections, above 1 for wide moves);
+    samples: its number of samples (None: the config's samples_per_alternative;
+    at least the upper end of the effective-sample band).
     """
 
     key: str
     u_min: tuple[float, ...] | None = None
     u_max: tuple[float, ...] | None = None
     noise_scale: float = 1.0
+    samples: int | None = None
 
     def __post_init__(self) -> None:
         if not (self.noise_scale > 0 and np.isfinite(self.noise_scale)):
             raise ValueError(f"alternative {self.key!r}: noise_scale must be > 0")
+        if self.samples is not None and self.samples < 2:
+            raise ValueError(f"alternative {self.key!r}: samples must be >= 2")
 
 
 @dataclass(frozen=True)
@@ -187,24 +193,36 @@ class M3P2I:
             if key not in keys:
                 del self.means[key]
                 del self.betas[key]
-        K = self.cfg.samples_per_alternative
-        eps = self.sampler.sample(K * len(alternatives))
+        counts = [self._samples(a) for a in alternatives]
+        eps = self.sampler.sample(sum(counts))
         controls = np.empty_like(eps)
         groups: list[Group] = []
-        for i, alt in enumerate(alternatives):
+        start = 0
+        for alt, k in zip(alternatives, counts, strict=True):
             if alt.key not in self.means:
                 self.means[alt.key] = self.u.copy()
                 self.betas[alt.key] = self.cfg.beta_init
-            block = controls[i * K : (i + 1) * K]
+            block = controls[start : start + k]
             lo, hi = self._bounds(alt)
-            noise = eps[i * K : (i + 1) * K]
+            noise = eps[start : start + k]
             if alt.noise_scale != 1.0:
                 noise *= alt.noise_scale
             np.add(noise, self.means[alt.key], out=block)
             block[-1] = self.means[alt.key]
             np.clip(block, lo, hi, out=block)
-            groups.append(Group(alt.key, i * K, (i + 1) * K))
+            groups.append(Group(alt.key, start, start + k))
+            start += k
         return controls, groups
+
+    def _samples(self, alt: Alternative) -> int:
+        if alt.samples is None:
+            return self.cfg.samples_per_alternative
+        if alt.samples < self.cfg.eta_bounds[1]:
+            raise ValueError(
+                f"alternative {alt.key!r}: {alt.samples} samples, fewer than the "
+                f"effective-sample band's upper end {self.cfg.eta_bounds[1]}"
+            )
+        return alt.samples
 
     def update(self, controls: Array, groups: Sequence[Group], step_costs: Array) -> StepResult:
         """Weights, means and the blended command from the evaluated samples.
