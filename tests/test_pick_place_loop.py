@@ -113,7 +113,10 @@ def test_single_plans_get_a_fine_copy_and_reach_samples_wide(scenario: PickPlace
     cfg = scenario.cfg.sampling
     assert cfg.fine is not None and cfg.fine < 1.0 < cfg.scale["reach"]
     place = scenario.sampled([CostSpec("prePlace", {"obj": "cube"})])
-    assert [s.key for s in place] == ["prePlace(obj=cube)", f"prePlace(noise={cfg.fine},obj=cube)"]
+    assert [s.key for s in place] == [
+        "prePlace(obj=cube)",
+        f"prePlace(noise={cfg.fine},obj=cube,samples={cfg.fine_samples})",
+    ]
     bound = scenario.skills(place)
     assert [a.noise_scale for a in bound.alternatives] == [1.0, cfg.fine]
     assert bound.alternatives[0].u_min == bound.alternatives[1].u_min  # same fingers
@@ -137,16 +140,17 @@ def test_single_plans_get_a_fine_copy_and_reach_samples_wide(scenario: PickPlace
         SamplingConfig(scale={"reach": 0.0})
     off = PickPlaceScenario(scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine=None)}))
     assert len(off.sampled([CostSpec("pick")])) == 1
-    half = PickPlaceScenario(
-        scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_share=0.4)})
+    full = PickPlaceScenario(
+        scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_samples=None)})
     )
-    split = half.sampled([CostSpec("pick")])
-    assert [s.params for s in split] == [{"samples": 60}, {"noise": cfg.fine, "samples": 40}]
-    controls, groups = M3P2I(half.cfg.controller).sample(half.skills(split).alternatives)
-    assert [(g.start, g.stop) for g in groups] == [(0, 60), (60, 100)] and len(controls) == 100
-    with pytest.raises(ValueError, match="sampling.fine_share"):
+    both = full.sampled([CostSpec("pick")])
+    assert [s.params for s in both] == [{}, {"noise": cfg.fine}]  # K samples each
+    controls, groups = M3P2I(scenario.cfg.controller).sample(bound.alternatives)
+    k, f = scenario.cfg.controller.samples_per_alternative, cfg.fine_samples
+    assert [(g.start, g.stop) for g in groups] == [(0, k), (k, k + f)] and len(controls) == k + f
+    with pytest.raises(ValueError, match="sampling.fine_samples"):
         PickPlaceScenario(
-            scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_share=0.1)})
+            scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_samples=5)})
         )
 
 

@@ -423,10 +423,11 @@ def test_controller_state_lists_the_sampled_alternatives() -> None:
         client.publish(KEYS.state, to_state(bridge))
         assert wait_for(lambda: bool(cmds), timeout=20.0)
         cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
-    fine = PickPlaceScenario().cfg.sampling.fine
+    sampling = PickPlaceScenario().cfg.sampling
+    fine = {"obj": "cube", "noise": sampling.fine, "samples": sampling.fine_samples}
     assert [(a.action, a.params, a.cost) for a in cs.alternatives] == [
         ("prePlace", {"obj": "cube"}, "prePlace"),
-        ("prePlace", {"obj": "cube", "noise": fine}, "prePlace"),
+        ("prePlace", fine, "prePlace"),
     ]
     assert cs.weight_shares.shape == cs.eta.shape == (2,)
     assert cs.weight_shares.sum() == pytest.approx(1.0)

@@ -26,10 +26,11 @@ sigma and a copy of it, the same cost, at ``fine`` times sigma; M3P2I's
 blend gives the weight to whichever finds the cheaper controls, the wide
 one on the way and the fine one at the end. The batch is then the reach's
 (top + side, 2 K), but the carry's rollouts, lifting the squeezed cube, cost
-about twice the reach's: 37 ms per iteration in-process where the single
-prePlace took 23 ms (``bench speed --scenario pick-place``, ``carry``).
-Splitting K between the two (``fine_share``) keeps the old cost but loses
-most of the gain. The reach is sampled at ``scale["reach"]`` times sigma
+about twice the reach's: with 100 samples in the copy 37 ms per iteration
+where the single prePlace took 23 ms (``bench speed --scenario pick-place``, ``carry``).
+So the copy has 40 samples (``fine_samples``) beside the action's 100: on
+seeds 0-11 reactive 4.90 s (4.89 with 100, 5.68 with K split 50 / 50),
+vanilla 4.07 s (3.78 with 100). The reach is sampled at ``scale["reach"]`` times sigma
 (wider: it covers the longest distances).
 
 Cases: ``vanilla`` (cube A on the table, no disturbance), ``reactive`` (the
@@ -43,6 +44,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -96,18 +98,16 @@ class SamplingConfig(BaseModel):
 
     scale: action -> noise scale of its alternatives (others 1); fine: the noise
     scale of the copy a plan of a single alternative gets (None: no copy);
-    fine_share: the copy's share of the alternative's K samples (the action keeps
-    the rest, so the batch stays K); None: K samples each, a batch of 2 K, as
-    the reach's top + side (0.5 is cheaper but slower: reactive seeds 0-11
-    5.68 s against 4.89 s; a copy of 40 beside the action's 100: vanilla
-    4.07 s against 3.78 s).
+    fine_samples: the copy's number of samples (None: K, as the action's).
+    The copy doubles the cost of a carry iteration at K (its rollouts squeeze
+    the cube); 40 beside the action's K = 100 kept most of the gain.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     scale: dict[str, float] = Field(default_factory=lambda: {"reach": 1.25})
     fine: float | None = Field(default=0.6, gt=0)
-    fine_share: float | None = Field(default=None, gt=0, lt=1)
+    fine_samples: int | None = Field(default=40, ge=2)
 
     @field_validator("scale")
     @classmethod
@@ -340,7 +340,7 @@ class PickPlaceScenario:
         self.cfg = cfg or PickPlaceConfig()
         if self.cfg.controller.nu != 9:
             raise ValueError("pick-place controller needs 9 control dimensions (7 arm + 2 fingers)")
-        self._fine_split = self._split_samples()
+        self._fine_k = self._fine_count()
         self.rollout_model = build_rollout_model(self.cfg.scene, self.cfg.arm)
         self._rdata = mujoco.MjData(self.rollout_model)
         self.layout = sensor_layout(self.rollout_model)
@@ -390,40 +390,34 @@ class PickPlaceScenario:
         """
         return state_from(self.rollout_model, self._rdata, qpos, qvel, time)
 
-    def _split_samples(self) -> tuple[int, int]:
-        """(fine copy, action) sample counts of a single plan; ValueError naming
-        ``sampling.fine_share`` if a part is below the effective-sample band."""
+    def _fine_count(self) -> int:
+        """The fine copy's sample count; ValueError naming ``sampling.fine_samples`` if
+        it is below the effective-sample band."""
         c = self.cfg.controller
-        share = self.cfg.sampling.fine_share
-        if share is None:
-            return c.samples_per_alternative, c.samples_per_alternative
-        k_fine = int(round(c.samples_per_alternative * share))
-        k_main = c.samples_per_alternative - k_fine
-        if min(k_fine, k_main) < c.eta_bounds[1]:
+        k = self.cfg.sampling.fine_samples
+        if k is None:
+            return c.samples_per_alternative
+        if k < c.eta_bounds[1]:
             raise ValueError(
-                f"sampling.fine_share: {share} splits K = {c.samples_per_alternative} into "
-                f"{k_main} + {k_fine} samples; each part needs at least eta_bounds[1] = "
-                f"{c.eta_bounds[1]}"
+                f"sampling.fine_samples: {k} is below the effective-sample band's upper "
+                f"end eta_bounds[1] = {c.eta_bounds[1]}"
             )
-        return k_fine, k_main
+        return k
 
     def sampled(self, specs: Sequence[CostSpec]) -> list[CostSpec]:
         """The specs the controller samples for a plan's ``specs``: the plan's, and for a
         plan of one alternative a copy with ``noise`` = ``sampling.fine`` (module
-        docstring) unless that spec sets ``noise`` itself; with ``fine_share`` both
-        carry ``samples``, their parts of the K samples."""
+        docstring) unless that spec sets ``noise`` itself; the copy carries ``samples``
+        (``sampling.fine_samples``) unless that is K."""
         out = list(specs)
         cfg = self.cfg.sampling
         if len(out) != 1 or cfg.fine is None or "noise" in out[0].params:
             return out
         spec = out[0]
-        if cfg.fine_share is None:
-            return [spec, CostSpec(spec.action, {**spec.params, "noise": cfg.fine})]
-        k_fine, k_main = self._fine_split
-        return [
-            CostSpec(spec.action, {**spec.params, "samples": k_main}),
-            CostSpec(spec.action, {**spec.params, "noise": cfg.fine, "samples": k_fine}),
-        ]
+        fine: dict[str, Any] = {**spec.params, "noise": cfg.fine}
+        if self._fine_k != self.cfg.controller.samples_per_alternative:
+            fine["samples"] = self._fine_k
+        return [spec, CostSpec(spec.action, fine)]
 
     def skills(self, specs: Sequence[CostSpec]) -> BoundSkills:
         """CostSpecs -> alternatives (fingers pinned per action, noise scale from the
