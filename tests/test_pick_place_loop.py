@@ -113,10 +113,8 @@ def test_single_plans_get_a_fine_copy_and_reach_samples_wide(scenario: PickPlace
     cfg = scenario.cfg.sampling
     assert cfg.fine is not None and cfg.fine < 1.0 < cfg.scale["reach"]
     place = scenario.sampled([CostSpec("prePlace", {"obj": "cube"})])
-    assert [s.key for s in place] == [
-        "prePlace(obj=cube)",
-        f"prePlace(noise={cfg.fine},obj=cube,samples={cfg.fine_samples})",
-    ]
+    assert cfg.fine_samples is None  # the copy has K samples, as the action
+    assert [s.key for s in place] == ["prePlace(obj=cube)", f"prePlace(noise={cfg.fine},obj=cube)"]
     bound = scenario.skills(place)
     assert [a.noise_scale for a in bound.alternatives] == [1.0, cfg.fine]
     assert bound.alternatives[0].u_min == bound.alternatives[1].u_min  # same fingers
@@ -140,14 +138,14 @@ def test_single_plans_get_a_fine_copy_and_reach_samples_wide(scenario: PickPlace
         SamplingConfig(scale={"reach": 0.0})
     off = PickPlaceScenario(scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine=None)}))
     assert len(off.sampled([CostSpec("pick")])) == 1
-    full = PickPlaceScenario(
-        scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_samples=None)})
+    small = PickPlaceScenario(
+        scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_samples=40)})
     )
-    both = full.sampled([CostSpec("pick")])
-    assert [s.params for s in both] == [{}, {"noise": cfg.fine}]  # K samples each
-    controls, groups = M3P2I(scenario.cfg.controller).sample(bound.alternatives)
-    k, f = scenario.cfg.controller.samples_per_alternative, cfg.fine_samples
-    assert [(g.start, g.stop) for g in groups] == [(0, k), (k, k + f)] and len(controls) == k + f
+    both = small.sampled([CostSpec("pick")])
+    assert [s.params for s in both] == [{}, {"noise": cfg.fine, "samples": 40}]
+    controls, groups = M3P2I(small.cfg.controller).sample(small.skills(both).alternatives)
+    k = scenario.cfg.controller.samples_per_alternative
+    assert [(g.start, g.stop) for g in groups] == [(0, k), (k, k + 40)] and len(controls) == k + 40
     with pytest.raises(ValueError, match="sampling.fine_samples"):
         PickPlaceScenario(
             scenario.cfg.model_copy(update={"sampling": SamplingConfig(fine_samples=5)})

@@ -424,7 +424,7 @@ def test_controller_state_lists_the_sampled_alternatives() -> None:
         assert wait_for(lambda: bool(cmds), timeout=20.0)
         cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
     sampling = PickPlaceScenario().cfg.sampling
-    fine = {"obj": "cube", "noise": sampling.fine, "samples": sampling.fine_samples}
+    fine = {"obj": "cube", "noise": sampling.fine}
     assert [(a.action, a.params, a.cost) for a in cs.alternatives] == [
         ("prePlace", {"obj": "cube"}, "prePlace"),
         ("prePlace", fine, "prePlace"),

@@ -26,12 +26,12 @@ sigma and a copy of it, the same cost, at ``fine`` times sigma; M3P2I's
 blend gives the weight to whichever finds the cheaper controls, the wide
 one on the way and the fine one at the end. The batch is then the reach's
 (top + side, 2 K), but the carry's rollouts, lifting the squeezed cube, cost
-about twice the reach's: with 100 samples in the copy 37 ms per iteration
-where the single prePlace took 23 ms (``bench speed --scenario pick-place``, ``carry``).
-So the copy has 40 samples (``fine_samples``) beside the action's 100: on
-seeds 0-11 reactive 4.90 s (4.89 with 100, 5.68 with K split 50 / 50),
-vanilla 4.07 s (3.78 with 100). The reach is sampled at ``scale["reach"]`` times sigma
-(wider: it covers the longest distances).
+about twice the reach's: 37 ms per iteration where the single prePlace
+took 23 ms (``bench speed --scenario pick-place``, ``carry``).
+A copy of 40 samples (``fine_samples``) beside the action's 100 costs less
+but gives back a quarter of the gain (``SamplingConfig``). The reach is
+sampled at ``scale["reach"]`` times sigma (wider: it covers the longest
+distances).
 
 Cases: ``vanilla`` (cube A on the table, no disturbance), ``reactive`` (the
 vanilla start; the loop moves the cubes at run time, see
@@ -99,15 +99,16 @@ class SamplingConfig(BaseModel):
     scale: action -> noise scale of its alternatives (others 1); fine: the noise
     scale of the copy a plan of a single alternative gets (None: no copy);
     fine_samples: the copy's number of samples (None: K, as the action's).
-    The copy doubles the cost of a carry iteration at K (its rollouts squeeze
-    the cube); 40 beside the action's K = 100 kept most of the gain.
+    At K the copy doubles the cost of a carry iteration (its rollouts squeeze
+    the cube); 40 is cheaper but slower (50 + 50 trials: reactive 5.14 s
+    against 4.92, vanilla 4.11 s and 0.0038 m against 3.61 s and 0.0031 m).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     scale: dict[str, float] = Field(default_factory=lambda: {"reach": 1.25})
     fine: float | None = Field(default=0.6, gt=0)
-    fine_samples: int | None = Field(default=40, ge=2)
+    fine_samples: int | None = Field(default=None, ge=2)
 
     @field_validator("scale")
     @classmethod
