@@ -78,6 +78,12 @@ def add_up_args(p: argparse.ArgumentParser) -> None:
         "--episodes", type=int, default=0, help="stop after N episodes (0: until Ctrl-C)"
     )
     p.add_argument("--threads", type=int, default=None, help="controller's local rollout threads")
+    p.add_argument(
+        "--scenario-config",
+        default=None,
+        help="JSON overrides of the scenario's config for the controller (and its workers), "
+        'e.g. \'{"sampling": {"fine_samples": 40}}\' for realtime pick-place on 2 cores',
+    )
     p.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for services")
     p.add_argument(
         "--skip",
@@ -228,6 +234,14 @@ def _validate(args: argparse.Namespace) -> EpisodeView:
         raise UsageError("threads", "must be >= 0")
     if args.episodes < 0:
         raise UsageError("episodes", "must be >= 0")
+    if args.scenario_config is not None:
+        from ..services.controller_nodes import NodeOptionError, configured_scenario
+
+        try:
+            configured_scenario(args.scenario, args.scenario_config)
+        except NodeOptionError as exc:
+            msg = str(exc).removeprefix("--scenario-config: ")
+            raise UsageError("scenario-config", msg) from None
     for name in args.skip:
         if name not in SERVICES:
             raise UsageError("skip", f"unknown service {name!r}; known: {', '.join(SERVICES)}")
@@ -261,6 +275,8 @@ def _children(args: argparse.Namespace, view: EpisodeView) -> list[tuple[str, li
     ctrl += ["--remote"] if args.workers > 0 else ["--no-remote"]
     if args.threads is not None:
         ctrl += ["--threads", str(args.threads)]
+    if args.scenario_config is not None:
+        ctrl += ["--scenario-config", args.scenario_config]
     out.append(("m3p2i", child_command("m3p2i", ep, robot, ctrl)))
     out.extend(
         (f"worker{i}", child_command("worker", ep, robot, ["--id", f"w{i}", "--threads", "1"]))

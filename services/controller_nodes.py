@@ -23,6 +23,7 @@ Bad option values raise :class:`NodeOptionError` naming the option.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import socket
@@ -31,7 +32,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from ..scenarios.registry import UnknownScenarioError, scenario_names
+from ..scenarios.registry import UnknownScenarioError, get_scenario, scenario_names
 from ..schemas.keys import validate_name
 from .runtime.bus import Bus
 from .runtime.config import BusSettings
@@ -99,6 +100,12 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> argparse.Argume
         )
         group.add_argument("--seed", type=int, help="sampler seed (default 0)")
         group.add_argument(
+            "--scenario-config",
+            dest="scenario_config",
+            help="JSON object of overrides to the scenario's config, merged into its "
+            'defaults, e.g. \'{"sampling": {"fine_samples": 40}}\' (the workers get it too)',
+        )
+        group.add_argument(
             "--plan-sync",
             dest="plan_sync",
             action="store_true",
@@ -155,15 +162,46 @@ def make_controller(bus: Bus, settings: BusSettings, args: argparse.Namespace) -
     except ValidationError as exc:
         raise NodeOptionError(f"m3p2i options: {exc}") from None
     try:
+        bundle = configured_scenario(scenario, _arg(args, "scenario_config", None))
         return ControllerNode(
             bus,
             robot=settings.robot,
             service_id=settings.service_id,
             options=options,
             owns_bus=True,
+            scenario=bundle,
         )
     except UnknownScenarioError as exc:
         raise NodeOptionError(f"--scenario: {exc}") from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def configured_scenario(name: str, overrides: str | None) -> Any:
+    """Scenario ``name`` with the JSON object ``overrides`` merged into its default config;
+    NodeOptionError naming ``--scenario-config`` (and the field) if it is not valid."""
+    scenario = get_scenario(name)
+    if overrides is None:
+        return scenario
+    try:
+        over = json.loads(overrides)
+    except json.JSONDecodeError as exc:
+        raise NodeOptionError(f"--scenario-config: not JSON ({exc})") from None
+    if not isinstance(over, dict):
+        raise NodeOptionError("--scenario-config: expected a JSON object")
+    model = type(scenario.cfg)
+    try:
+        cfg = model.model_validate(_merge(scenario.cfg.model_dump(), over))
+        return type(scenario)(cfg)
+    except ValidationError as exc:
+        raise NodeOptionError(f"--scenario-config: {exc}") from None
+    except ValueError as exc:
+        raise NodeOptionError(f"--scenario-config: {exc}") from None
 
 
 def make_worker(bus: Bus, settings: BusSettings, args: argparse.Namespace) -> Service:

@@ -343,6 +343,48 @@ def test_options_name_the_bad_field(tmp_path) -> None:
         controller_nodes.NODE_FACTORIES["m3p2i"](MemoryNetwork().bus("x"), BusSettings(), ns)
     with pytest.raises(ValueError, match="plan_sync"):
         ControllerOptions(plan_sync=True, pace="realtime")
+    for text, words in (
+        ("{nope", "not JSON"),
+        ("[1]", "a JSON object"),
+        ('{"sampling": {"fine_samples": 5}}', "sampling.fine_samples"),
+        ('{"sampling": {"fine": -1}}', "sampling.fine"),
+        ('{"weights": {"wave": 1}}', "weights.wave"),
+    ):
+        with pytest.raises(controller_nodes.NodeOptionError, match="--scenario-config") as err:
+            controller_nodes.configured_scenario("pick-place", text)
+        assert words in str(err.value), err.value
+    ns = _ns(
+        lambda p: controller_nodes.add_arguments("m3p2i", p),
+        ["--scenario", "pick-place", "--no-remote", "--threads", "1",
+         "--scenario-config", '{"sampling": {"fine_samples": 40}, "weights": {"place": 12}}'],
+    )  # fmt: skip
+    node = controller_nodes.NODE_FACTORIES["m3p2i"](MemoryNetwork().bus("x"), BusSettings(), ns)
+    try:
+        cfg = node.scenario.cfg  # type: ignore[attr-defined]
+        assert cfg.sampling.fine_samples == 40 and cfg.weights.place == 12
+        assert cfg.weights.reach == PickPlaceScenario().cfg.weights.reach  # the rest default
+        assert node.spec["config"]["sampling"]["fine_samples"] == 40  # what workers rebuild
+    finally:
+        node.shutdown()
+
+
+def test_up_checks_the_scenario_config_at_start() -> None:
+    """``m3p2i up --scenario-config`` stops before starting anything, naming the field;
+    a good one reaches the controller's command line."""
+    from m3p2i_aip.cli.errors import UsageError as UpUsageError
+    from m3p2i_aip.cli.stack import _children, _validate, add_up_args
+
+    p = argparse.ArgumentParser()
+    add_up_args(p)
+    bad = p.parse_args(["pick-place", "--scenario-config", '{"sampling": {"fine": 0}}'])
+    with pytest.raises(UpUsageError, match="sampling.fine") as err:
+        _validate(bad)
+    assert err.value.field == "scenario-config"
+    good = p.parse_args(["pick-place", "--scenario-config", '{"sampling": {"fine_samples": 40}}'])
+    children = dict(_children(good, _validate(good)))
+    ctrl = children["m3p2i"]
+    assert ctrl[ctrl.index("--scenario-config") + 1] == '{"sampling": {"fine_samples": 40}}'
+    assert "--scenario-config" not in children["bridge"]
 
 
 def test_nodes_reject_and_count_malformed_pick_place_messages() -> None:
