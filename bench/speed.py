@@ -55,9 +55,7 @@ def measure_controller(
     cc = scenario.cfg.controller
     ctrl = M3P2I(cc, seed=0)
     model = scenario.rollout_model
-    batch = sum(
-        cc.samples_per_alternative if a.samples is None else a.samples for a in alternatives
-    )
+    batch = sum(ctrl.samples_of(a) for a in alternatives)
     iter_ms: list[float] = []
     limit_ms: list[float] = []
     threaded_ms: list[float] = []

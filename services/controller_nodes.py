@@ -183,25 +183,25 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def configured_scenario(name: str, overrides: str | None) -> Any:
-    """Scenario ``name`` with the JSON object ``overrides`` merged into its default config;
-    NodeOptionError naming ``--scenario-config`` (and the field) if it is not valid."""
-    scenario = get_scenario(name)
+    """Scenario ``name`` with the JSON object ``overrides`` merged into its default config
+    (built as a worker builds it from a spec, ``build_scenario``); NodeOptionError naming
+    ``--scenario-config`` (and the field) if it is not valid."""
+    from .worker.node import RequestRejectedError, build_scenario
+
     if overrides is None:
-        return scenario
+        return get_scenario(name)
     try:
         over = json.loads(overrides)
     except json.JSONDecodeError as exc:
         raise NodeOptionError(f"--scenario-config: not JSON ({exc})") from None
     if not isinstance(over, dict):
         raise NodeOptionError("--scenario-config: expected a JSON object")
-    model = type(scenario.cfg)
+    config = _merge(get_scenario(name).cfg.model_dump(), over)
     try:
-        cfg = model.model_validate(_merge(scenario.cfg.model_dump(), over))
-        return type(scenario)(cfg)
-    except ValidationError as exc:
-        raise NodeOptionError(f"--scenario-config: {exc}") from None
-    except ValueError as exc:
-        raise NodeOptionError(f"--scenario-config: {exc}") from None
+        return build_scenario({"name": name, "config": config})
+    except RequestRejectedError as exc:
+        msg = str(exc).removeprefix("scenario spec: ")
+        raise NodeOptionError(f"--scenario-config: {msg}") from None
 
 
 def make_worker(bus: Bus, settings: BusSettings, args: argparse.Namespace) -> Service:

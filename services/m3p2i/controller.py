@@ -193,7 +193,7 @@ class M3P2I:
             if key not in keys:
                 del self.means[key]
                 del self.betas[key]
-        counts = [self._samples(a) for a in alternatives]
+        counts = [self.samples_of(a) for a in alternatives]
         eps = self.sampler.sample(sum(counts))
         controls = np.empty_like(eps)
         groups: list[Group] = []
@@ -214,7 +214,9 @@ class M3P2I:
             start += k
         return controls, groups
 
-    def _samples(self, alt: Alternative) -> int:
+    def samples_of(self, alt: Alternative) -> int:
+        """The number of samples ``alt`` gets (its own count or samples_per_alternative);
+        ValueError if it asks for fewer than the effective-sample band's upper end."""
         if alt.samples is None:
             return self.cfg.samples_per_alternative
         if alt.samples < self.cfg.eta_bounds[1]:

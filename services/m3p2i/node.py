@@ -205,6 +205,7 @@ class ControllerNode(Service):
         self._episode: int | None = None
         self._bound_keys: tuple[str, ...] = ()
         self._bound: Any = None
+        self._sampled: list[PlanAlternative] = []
         self._thread: threading.Thread | None = None
         self._cmd: Publisher[Command] | None = None
         self._next_due = 0.0
@@ -325,12 +326,12 @@ class ControllerNode(Service):
         if keys != self._bound_keys or self._bound is None:
             self._bound = self.scenario.skills(specs)
             self._bound_keys = keys
-        cost = {a.action: a.cost for a in alternatives}
-        sampled = [
-            PlanAlternative(action=s.action, params=dict(s.params), cost=cost[s.action])
-            for s in specs
-        ]
-        return self._bound, {s.key: s for s in specs}, sampled
+            cost = {a.action: a.cost for a in alternatives}
+            self._sampled = [
+                PlanAlternative(action=s.action, params=dict(s.params), cost=cost[s.action])
+                for s in specs
+            ]
+        return self._bound, {s.key: s for s in specs}, self._sampled
 
     def _publish(self, state: State, ctrl: Array) -> None:
         assert self._cmd is not None

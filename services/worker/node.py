@@ -36,7 +36,6 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from pydantic import ValidationError
 
 from ...scenarios.base import CostSpec, EnvState
 from ...scenarios.registry import UnknownScenarioError, get_scenario
@@ -62,7 +61,8 @@ def build_scenario(spec: dict[str, Any]) -> Any:
     """A scenario bundle from its spec ``{"name": str, "config": {...} or absent}``.
 
     The config, if non-empty, is validated by the scenario's own config model
-    (e.g. ``PushPullConfig``). Raises :class:`RequestRejectedError` on any problem.
+    (e.g. ``PushPullConfig``) and by the bundle built from it (e.g. pick-place's
+    ``sampling.fine_samples``). Raises :class:`RequestRejectedError` on any problem.
     """
     unknown = set(spec) - {"name", "config"}
     if unknown:
@@ -79,10 +79,9 @@ def build_scenario(spec: dict[str, Any]) -> Any:
         raise RequestRejectedError(f"scenario spec: {exc}") from None
     if config:
         try:
-            cfg = type(scenario.cfg).model_validate(config)
-        except ValidationError as exc:
+            scenario = type(scenario)(type(scenario.cfg).model_validate(config))
+        except ValueError as exc:  # pydantic's ValidationError, or the bundle's own checks
             raise RequestRejectedError(f"scenario spec: invalid config: {exc}") from None
-        scenario = type(scenario)(cfg)
     return scenario
 
 
