@@ -39,6 +39,12 @@ class IkResult:
         return self.pos_error <= pos_tol and self.axis_error <= axis_tol
 
 
+def _cross(a: list[float], b: list[float]) -> list[float]:
+    """a x b of two 3-vectors as lists: ``np.cross``'s arithmetic without its overhead
+    (the same products and differences, so the same floats)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
 class ArmIK:
     """Grasp-point IK on a private ``MjData`` of ``model``.
 
@@ -64,6 +70,8 @@ class ArmIK:
         self.lo, self.hi = lim[:, 0] + margin, lim[:, 1] - margin
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
+        self._eye6 = np.eye(6)
+        self._eye_q = np.eye(len(joints))
 
     def forward(self, q: Array) -> tuple[Array, Array]:
         """The grasp point (3,) and site rotation matrix (3, 3) at joints ``q`` (7,)."""
@@ -92,19 +100,25 @@ class ArmIK:
         y_des = np.asarray(closing, float) / np.linalg.norm(closing)
         seed = np.clip(np.asarray(seed, float), self.lo, self.hi)
         q = seed.copy()
-        eye = np.eye(6)
+        eye, eye_q = self._eye6, self._eye_q
+        zd, yd = z_des.tolist(), y_des.tolist()
+        pos = np.asarray(pos, float)
+        err = np.empty(6)
+        jac = np.empty((6, len(q)))
         for _ in range(iterations):
             p, rot = self.forward(q)
-            z, y = rot[:, 2], rot[:, 1]
-            err = np.concatenate([pos - p, np.cross(z, z_des) + np.cross(y, y_des)])
+            err[:3] = pos - p
+            err[3:] = _cross(rot[:, 2].tolist(), zd)
+            err[3:] += _cross(rot[:, 1].tolist(), yd)
             if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < tol:
                 break
             mujoco.mj_comPos(self.model, self.data)  # cdof, which the Jacobian needs
             mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self._site)
-            jac = np.vstack([self._jacp[:, self._dadr], self._jacr[:, self._dadr]])
+            jac[:3] = self._jacp[:, self._dadr]
+            jac[3:] = self._jacr[:, self._dadr]
             jjt = jac @ jac.T + damping**2 * eye
             pinv = jac.T @ np.linalg.solve(jjt, eye)
-            dq = pinv @ err + (np.eye(len(q)) - pinv @ jac) @ (null_gain * (seed - q))
+            dq = pinv @ err + (eye_q - pinv @ jac) @ (null_gain * (seed - q))
             step = float(np.abs(dq).max())
             if step > 0.3:
                 dq *= 0.3 / step
