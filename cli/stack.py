@@ -84,6 +84,13 @@ def add_up_args(p: argparse.ArgumentParser) -> None:
         help="JSON overrides of the scenario's config for the controller (and its workers), "
         'e.g. \'{"sampling": {"fine_samples": 40}}\' for realtime pick-place on 2 cores',
     )
+    p.add_argument(
+        "--predict",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="realtime: the controller plans from the State predicted at the time its "
+        "command takes effect (default: the scenario's; pick-place on, push-pull off)",
+    )
     p.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for services")
     p.add_argument(
         "--skip",
@@ -277,6 +284,8 @@ def _children(args: argparse.Namespace, view: EpisodeView) -> list[tuple[str, li
         ctrl += ["--threads", str(args.threads)]
     if args.scenario_config is not None:
         ctrl += ["--scenario-config", args.scenario_config]
+    if args.predict is not None:
+        ctrl += ["--predict" if args.predict else "--no-predict"]
     out.append(("m3p2i", child_command("m3p2i", ep, robot, ctrl)))
     out.extend(
         (f"worker{i}", child_command("worker", ep, robot, ["--id", f"w{i}", "--threads", "1"]))

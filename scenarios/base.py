@@ -69,11 +69,24 @@ class EnvState:
 
     time: sim time of the first rollout step (s); values: named arrays, for
     instance the dynamic obstacle's position and velocity (m, m/s) or the
-    goal; they are part of the rollout request sent to remote workers.
+    goal; they are part of the rollout request sent to remote workers. A
+    value ``<name>_pos`` with a ``<name>_vel`` of its shape is a point moving
+    at constant velocity (``ahead`` extrapolates it).
     """
 
     time: float = 0.0
     values: dict[str, Array] = field(default_factory=dict)
+
+    def ahead(self, duration: float) -> EnvState:
+        """This environment ``duration`` s later: the time advanced and every
+        ``<name>_pos`` moved by its ``<name>_vel`` x duration; other values as they are."""
+        values = dict(self.values)
+        for key, pos in self.values.items():
+            if key.endswith("_pos"):
+                vel = self.values.get(key[: -len("_pos")] + "_vel")
+                if vel is not None and np.shape(vel) == np.shape(pos):
+                    values[key] = np.asarray(pos, np.float64) + np.asarray(vel) * duration
+        return EnvState(time=self.time + duration, values=values)
 
 
 class CostFn(Protocol):

@@ -13,7 +13,9 @@ service id) and the parsed node options that :func:`add_arguments` added::
 Options of ``m3p2i``: ``--scenario``, ``--threads`` (local rollout threads,
 default all cores, 0 = remote only), ``--pool``, ``--remote/--no-remote``,
 ``--deadline`` (s, default 0.8 x control period), ``--pace realtime|lockstep``,
-``--idle-command none|zero``, ``--seed``, ``--plan-sync`` (lockstep only).
+``--idle-command none|zero``, ``--seed``, ``--predict/--no-predict``
+(realtime: plan from the State predicted at the time its command takes
+effect; default: the scenario's, on for pick-place), ``--plan-sync`` (lockstep only).
 Options of ``worker``: ``--pool``, ``--worker-id`` (default the ``--id``),
 ``--threads`` (default 1), ``--max-samples``.
 
@@ -100,6 +102,14 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> argparse.Argume
         )
         group.add_argument("--seed", type=int, help="sampler seed (default 0)")
         group.add_argument(
+            "--predict",
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help="realtime: plan from the State predicted at the time its command takes "
+            "effect, the measured latency ahead (default: the scenario's; pick-place on, "
+            "push-pull off)",
+        )
+        group.add_argument(
             "--scenario-config",
             dest="scenario_config",
             help="JSON object of overrides to the scenario's config, merged into its "
@@ -157,6 +167,7 @@ def make_controller(bus: Bus, settings: BusSettings, args: argparse.Namespace) -
             pace=pace,
             idle_command=idle,
             seed=seed,
+            predict_latency=getattr(args, "predict", None),
             plan_sync=plan_sync,
         )
     except ValidationError as exc:

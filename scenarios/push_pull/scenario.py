@@ -53,6 +53,10 @@ class PushPullScenario:
     """Builds the models and turns cost specs into the controller's alternatives."""
 
     name = NAME
+    #: The realtime controller's default for latency prediction (``ControllerOptions``):
+    #: off here; in 3 realtime ``up`` runs each (seeds 0-2) it took 20.9 / 7.2 / 7.3 s
+    #: against 10.2 / 6.0 / 6.5 s without (every run succeeded).
+    predict_latency = False
 
     def __init__(self, cfg: PushPullConfig | None = None) -> None:
         self.cfg = cfg or PushPullConfig()

@@ -23,6 +23,19 @@ Pacing (``pace``):
     control period of wall time: a State arriving early waits for the period
     to end and the newest State at that moment is used.
 
+Latency prediction (realtime, ``predict_latency``; the scenario's default:
+on for pick-place, off for push-pull, where it made realtime runs slower): the world
+does not wait for the command, which takes effect an iteration's time after
+the State it answers (35 to 50 ms for pick-place on 2 cores, about a control
+period). The node plans from the State predicted at that moment instead: the
+rollout model steps the State ``L`` s ahead under the command the robot is
+still executing (the last one sent), and the environment's moving points go
+``L`` ahead too (``EnvState.ahead``). ``L`` is the median, over the last
+``latency_window`` iterations, of the wall time from a State's arrival to the
+publication of its command (at most two control periods), so a single slow
+iteration does not throw the next prediction off. In lock-step the latency
+is zero (the world waits) and nothing is predicted.
+
 Only a plan of the State's own episode is used (a plan of the previous
 episode carries its goal). Without one (before the first plan of an episode,
 or while the planner is idle: status ``idle_success`` / ``idle_fail``) the
@@ -46,12 +59,16 @@ enabled, the remote workers of the pool. The queryable
 
 from __future__ import annotations
 
+import copy
 import os
+import statistics
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -69,6 +86,7 @@ from ..runtime.bus import Bus, Publisher
 from ..runtime.service import Service
 from .controller import M3P2I, IterationReport
 from .pool import WIRE_INF, PoolConfig, WorkerPool
+from .rollout import advance_state
 
 __all__ = ["ControllerNode", "ControllerOptions", "env_from_extras", "scenario_spec"]
 
@@ -89,6 +107,10 @@ class ControllerOptions(BaseModel):
         pace: ``realtime`` or ``lockstep`` (see the module docstring).
         idle_command: ``none`` or ``zero``: what to send without a plan.
         seed: seed of the controller's sampler.
+        predict_latency: realtime only: plan from the State predicted at the
+            time the command takes effect (see the module docstring); ``None``:
+            the scenario's default (its ``predict_latency`` attribute, else off).
+        latency_window: iterations whose median latency is the prediction's.
         plan_sync: lockstep only: before an iteration on the State of sim time
             ``t``, wait up to ``plan_sync_wait`` s of wall time for a plan of its
             episode made at ``t`` or later (with an AIP that answers every
@@ -106,6 +128,8 @@ class ControllerOptions(BaseModel):
     pace: Literal["realtime", "lockstep"] = "realtime"
     idle_command: Literal["none", "zero"] = "none"
     seed: int = Field(default=0, ge=0)
+    predict_latency: bool | None = None
+    latency_window: int = Field(default=5, ge=1, le=100)
     plan_sync: bool = False
     plan_sync_wait: float = Field(default=0.5, gt=0, le=60)
 
@@ -200,6 +224,17 @@ class ControllerNode(Service):
         self._plan_came = threading.Condition(self._lock)
         self._wake = threading.Event()
         self._latest: State | None = None
+        self._latest_at = 0.0  # monotonic s at which the latest State arrived
+        self._taken_at = 0.0  # ... and the State of the running iteration
+        self._latencies: deque[float] = deque(maxlen=self.options.latency_window)
+        predict = self.options.predict_latency
+        if predict is None:
+            predict = bool(getattr(self.scenario, "predict_latency", False))
+        self.predict = predict and self.options.pace == "realtime"
+        self._last_ctrl: Array | None = None
+        # a private copy of the rollout model: the prediction changes its timestep
+        predict_model = copy.deepcopy(self.scenario.rollout_model)
+        self._predict = (predict_model, mujoco.MjData(predict_model))
         self._unanswered: State | None = None
         self._plan: Plan | None = None
         self._episode: int | None = None
@@ -262,12 +297,14 @@ class ControllerNode(Service):
     def _on_state(self, state: State) -> None:
         with self._lock:
             self._latest = state
+            self._latest_at = time.monotonic()
             self._unanswered = None
         self._wake.set()
 
     def _take_state(self) -> State | None:
         with self._lock:
             state, self._latest = self._latest, None
+            self._taken_at = self._latest_at
             return state
 
     def _loop(self) -> None:
@@ -314,6 +351,13 @@ class ControllerNode(Service):
                 self._plan_came.wait(min(remaining, 0.1))
 
     # -- one iteration ----------------------------------------------------------------
+    def _ahead(self) -> float:
+        """How far ahead (s) to predict the State: the median latency of the last
+        iterations in realtime with ``predict_latency``, else 0."""
+        if not (self.predict and self._latencies):
+            return 0.0
+        return float(statistics.median(self._latencies))
+
     def _skills(
         self, alternatives: list[PlanAlternative]
     ) -> tuple[Any, dict[str, CostSpec], list[PlanAlternative]]:
@@ -354,6 +398,7 @@ class ControllerNode(Service):
                 self.log.info("episode %d -> %d: controller reset", self._episode, state.episode)
                 self.resets += 1
             self.controller.reset()
+            self._last_ctrl = None
             self._episode = state.episode
         with self._lock:
             plan = self._plan
@@ -372,6 +417,11 @@ class ControllerNode(Service):
         bound, specs, sampled = self._skills(alternatives)
         state0 = self.scenario.rollout_state_from(state.qpos, state.qvel, state.sim_time)
         env = env_from_extras(dict(state.extras), state.sim_time)
+        ahead = 0.0
+        if self._last_ctrl is not None and (ahead := self._ahead()) > 0:
+            m, d = self._predict
+            state0 = advance_state(m, d, state0, self._last_ctrl, ahead)
+            env = env.ahead(ahead)
         self.pool.bind(state0, env, bound.costs, specs, self.spec)
         result = self.controller.step(bound.alternatives, self.pool)
         command = result.command
@@ -379,6 +429,10 @@ class ControllerNode(Service):
             self.log.error("non-finite command %s replaced by zeros", command)
             command = np.zeros(self.ccfg.nu)
         self._publish(state, command)
+        self._last_ctrl = command
+        if self.options.pace == "realtime":
+            latency = time.monotonic() - self._taken_at
+            self._latencies.append(min(max(latency, 0.0), 2 * self.control_period))
         now = time.perf_counter()
         if self._last_iter_at is not None:
             inst = 1.0 / max(now - self._last_iter_at, 1e-6)
@@ -392,6 +446,7 @@ class ControllerNode(Service):
             "update": r.update_ms,
             "step": r.total_ms,
             "iteration": (now - t0) * 1e3,
+            "predicted_ahead": ahead * 1e3,
             **self.pool.timings_ms(),
         }
         with self._lock:

@@ -190,3 +190,29 @@ class RolloutBackend:
         qvel = st[:, :, self.slices["qvel"]]
         diverged |= ~np.isfinite(qpos).all(axis=(1, 2)) | ~np.isfinite(qvel).all(axis=(1, 2))
         return RolloutOutput(qpos=qpos, qvel=qvel, sensor=sensor[:, s - 1 :: s], diverged=diverged)
+
+
+def advance_state(
+    model: mujoco.MjModel, data: mujoco.MjData, state: Array, ctrl: Array, duration: float
+) -> Array:
+    """``state`` (nstate,) simulated ``duration`` s ahead under the constant control
+    ``ctrl`` (nu,): whole steps of ``model`` on ``data`` (scratch space, overwritten),
+    then one step of the remainder. ``model`` must be private to the caller: its
+    timestep is changed for that last step (and restored). ``state`` itself for
+    ``duration <= 0``."""
+    if duration <= 0:
+        return state
+    ts = float(model.opt.timestep)
+    whole = int(duration / ts + 1e-9)
+    rest = duration - whole * ts
+    mujoco.mj_setState(model, data, state, _SPEC)
+    data.ctrl[:] = ctrl
+    for _ in range(whole):
+        mujoco.mj_step(model, data)
+    if rest > 1e-9:
+        model.opt.timestep = rest
+        try:
+            mujoco.mj_step(model, data)
+        finally:
+            model.opt.timestep = ts
+    return get_state(model, data)

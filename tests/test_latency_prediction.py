@@ -1,0 +1,143 @@
+"""Latency prediction of the realtime controller: the state and the environment ahead."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import mujoco
+import numpy as np
+import pytest
+from m3p2i_aip.scenarios.base import EnvState
+from m3p2i_aip.scenarios.pick_place.scenario import PickPlaceScenario
+from m3p2i_aip.schemas import ControllerState, InfoRequest
+from m3p2i_aip.services.m3p2i.node import ControllerNode, ControllerOptions
+from m3p2i_aip.services.m3p2i.rollout import advance_state, get_state
+from m3p2i_aip.services.runtime import MemoryNetwork
+
+from tests.support import watchdog
+from tests.test_controller_node_bus import KEYS, Commands, plan, state
+
+_watchdog = watchdog(25.0)
+
+
+def test_advance_state_steps_the_model_under_the_control() -> None:
+    sc = PickPlaceScenario()
+    model = copy.deepcopy(sc.rollout_model)
+    ts = float(model.opt.timestep)
+    data = mujoco.MjData(model)
+    s0 = sc.rollout_state(sc.world(sc.start("vanilla", 0)))
+    ctrl = np.r_[0.4, -0.3, 0.2, 0.3, 0.0, -0.2, 0.5, 0.0, 0.0]  # rad/s
+    assert advance_state(model, data, s0, ctrl, 0.0) is s0
+    # whole steps: the same as stepping by hand
+    ahead = advance_state(model, data, s0, ctrl, 3 * ts)
+    ref = mujoco.MjData(model)
+    mujoco.mj_setState(model, ref, s0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    ref.ctrl[:] = ctrl
+    for _ in range(3):
+        mujoco.mj_step(model, ref)
+    assert np.array_equal(ahead, get_state(model, ref))
+    # a remainder: the time is exact, the model's timestep restored, the joints moved
+    # the way the joint-velocity actuators drive them, at most ctrl x duration
+    part = advance_state(model, data, s0, ctrl, 3.5 * ts)
+    assert part[0] == pytest.approx(s0[0] + 3.5 * ts, abs=1e-12)
+    assert model.opt.timestep == ts
+    qpos = slice(1, 1 + 7)
+    moved, driven = part[qpos] - s0[qpos], ctrl[:7] != 0
+    assert np.all(np.sign(moved[driven]) == np.sign(ctrl[:7][driven]))
+    assert np.all(np.abs(moved[driven]) <= 1.05 * np.abs(ctrl[:7][driven]) * 3.5 * ts)
+    three = ahead[qpos] - s0[qpos]
+    assert np.all(np.abs(moved[driven]) > np.abs(three[driven]))  # further than 3 steps
+
+
+def test_env_ahead_moves_the_moving_points_only() -> None:
+    env = EnvState(
+        time=1.0,
+        values={
+            "stick_pos": np.array([0.5, -0.4, 0.3]),
+            "stick_vel": np.array([0.0, 0.2, 0.0]),
+            "dyn_pos": np.array([1.0, 2.0]),
+            "dyn_vel": np.array([-1.0, 0.5]),
+            "goal_pos": np.array([1.0, 1.0]),  # no velocity: as it is
+            "odd_pos": np.array([1.0, 1.0]),
+            "odd_vel": np.array([1.0, 1.0, 1.0]),  # not its shape: as it is
+        },
+    )
+    out = env.ahead(0.05)
+    assert out.time == pytest.approx(1.05)
+    assert np.allclose(out.values["stick_pos"], [0.5, -0.39, 0.3])
+    assert np.allclose(out.values["dyn_pos"], [0.95, 2.025])
+    for key in ("goal_pos", "odd_pos", "stick_vel", "dyn_vel"):
+        assert np.array_equal(out.values[key], env.values[key])
+    assert np.array_equal(env.values["stick_pos"], [0.5, -0.4, 0.3])  # not mutated
+
+
+@pytest.mark.parametrize(
+    ("pace", "predict", "predicts"),
+    [
+        ("realtime", True, True),
+        ("realtime", False, False),
+        ("realtime", None, False),  # push-pull's default
+        ("lockstep", True, False),
+    ],
+)
+def test_realtime_controller_plans_from_the_predicted_state(
+    pace: str, predict: bool | None, predicts: bool
+) -> None:
+    """In realtime the node measures its latency and rolls out from that far ahead
+    (``predicted_ahead``, ms, in ``controller/state``); without prediction or in
+    lock-step it rolls out from the State as it is."""
+    net = MemoryNetwork()
+    client = net.bus("client")
+    cmds = Commands(client)
+    opts = ControllerOptions(threads=1, remote=False, pace=pace, predict_latency=predict)  # type: ignore[arg-type]
+    with ControllerNode(net.bus("ctl"), robot="r1", options=opts, health_period=0) as node:
+        client.publish(KEYS.plan, plan())
+        time.sleep(0.05)
+        for i in range(4):
+            t = 0.1 * (i + 1)
+            client.publish(KEYS.state, state(t))
+            assert cmds.wait_for(t, timeout=3.0) is not None
+        cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
+        ahead = cs.timings_ms["predicted_ahead"]
+        if predicts:
+            # the median of the measured latencies: above 0, at most two periods
+            assert 0 < ahead <= 2e3 * node.control_period + 1e-9
+        else:
+            assert ahead == 0.0
+
+
+def test_predict_options_reach_the_controller() -> None:
+    """The scenario's default (pick-place on, push-pull off), realtime only;
+    ``--predict`` / ``--no-predict`` of the node and of ``m3p2i up`` override it."""
+    import argparse
+
+    from m3p2i_aip.cli.stack import _children, _validate, add_up_args
+    from m3p2i_aip.services.controller_nodes import NODE_FACTORIES, add_arguments
+    from m3p2i_aip.services.runtime import add_bus_arguments, load_settings, open_bus
+
+    parser = add_bus_arguments(argparse.ArgumentParser())
+    add_arguments("m3p2i", parser)
+    settings = load_settings(overrides={"transport": "memory", "robot": "r1"})
+    for argv, on in (
+        ([], False),
+        (["--predict"], True),
+        (["--predict", "--pace", "lockstep"], False),
+        (["--scenario", "pick-place"], True),
+        (["--scenario", "pick-place", "--no-predict"], False),
+    ):
+        node = NODE_FACTORIES["m3p2i"](
+            open_bus(settings), settings, parser.parse_args(["--threads", "1", *argv])
+        )
+        assert isinstance(node, ControllerNode) and node.predict is on, argv
+        node.bus.close()
+    up = argparse.ArgumentParser()
+    add_up_args(up)
+    for argv, passed in (
+        ([], []),
+        (["--no-predict"], ["--no-predict"]),
+        (["--predict"], ["--predict"]),
+    ):
+        args = up.parse_args(["pick-place", "--clock", "realtime", *argv])
+        ctrl = dict(_children(args, _validate(args)))["m3p2i"]
+        assert [a for a in ctrl if a.endswith("predict")] == passed
