@@ -82,7 +82,7 @@ def add_up_args(p: argparse.ArgumentParser) -> None:
         "--scenario-config",
         default=None,
         help="JSON overrides of the scenario's config for the controller (and its workers), "
-        'e.g. \'{"sampling": {"fine_samples": 40}}\' for realtime pick-place on 2 cores',
+        'e.g. \'{"sampling": {"fine_samples": 40}}\'',
     )
     p.add_argument(
         "--predict",
