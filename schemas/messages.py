@@ -128,6 +128,12 @@ class State(Message):
         qvel: generalised velocities ``(nv,)`` (m/s, rad/s).
         extras: named extra arrays, e.g. ``dyn_obstacle_pos`` ``(3,)`` m and
             ``dyn_obstacle_vel`` ``(3,)`` m/s.
+        command_latency: realtime: how long the newest command the bridge applied
+            had been on its way, s of sim time, from the State it answers (its
+            ``for_sim_time``) to the tick that first applied it (the controller
+            predicts that far ahead); ``None`` in lock-step or before a command.
+            Optional: a bridge that does not send it leaves the controller to
+            its own measure.
     """
 
     robot: Name
@@ -136,6 +142,7 @@ class State(Message):
     qpos: F64Vector
     qvel: F64Vector
     extras: _NamedArrays = Field(default_factory=dict)
+    command_latency: float | None = Field(default=None, ge=0.0)
 
 
 class Command(Message):

@@ -141,3 +141,24 @@ def test_predict_options_reach_the_controller() -> None:
         args = up.parse_args(["pick-place", "--clock", "realtime", *argv])
         ctrl = dict(_children(args, _validate(args)))["m3p2i"]
         assert [a for a in ctrl if a.endswith("predict")] == passed
+
+
+@pytest.mark.parametrize(("reported", "expect_ms"), [(0.06, 60.0), (0.5, 80.0)])
+def test_controller_predicts_the_latency_the_bridge_reports(
+    reported: float, expect_ms: float
+) -> None:
+    """A State's ``command_latency`` (the bridge's measure, both hops included) is
+    what the prediction uses, at most two control periods (2 x 40 ms)."""
+    net = MemoryNetwork()
+    client = net.bus("client")
+    cmds = Commands(client)
+    opts = ControllerOptions(threads=1, remote=False, pace="realtime", predict_latency=True)
+    with ControllerNode(net.bus("ctl"), robot="r1", options=opts, health_period=0):
+        client.publish(KEYS.plan, plan())
+        time.sleep(0.05)
+        for i in range(4):
+            t = 0.1 * (i + 1)
+            client.publish(KEYS.state, state(t).model_copy(update={"command_latency": reported}))
+            assert cmds.wait_for(t, timeout=3.0) is not None
+        cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
+    assert cs.timings_ms["predicted_ahead"] == pytest.approx(expect_ms)

@@ -175,3 +175,29 @@ def test_disturbances_move_the_box_and_the_obstacle(rig) -> None:
         test.publish(KEYS.disturbance, bad)
     assert wait_for(lambda: node.bus.stats.get(KEYS.disturbance).rejected == 3)
     assert node.disturbances == 2
+
+
+def test_realtime_states_report_the_command_latency(rig) -> None:
+    """From the State a command answers to the tick that applied it, in sim time;
+    ``None`` before the first command, after a reset and in lock-step."""
+    node, test, states = rig(BridgeConfig(clock="realtime", state_rate=100))
+    assert test.get_one(KEYS.bridge_reset, RESET, ResetReply).ok
+    assert wait_for(lambda: len(states) >= 10)
+    assert all(s.command_latency is None for s in states)
+    answered = states[-6]  # a State of about 50 ms ago
+    test.publish(KEYS.cmd, command(answered, [0.5, 0.0, 0.0]))
+    assert wait_for(lambda: states[-1].command_latency is not None, timeout=2.0)
+    got = states[-1].command_latency
+    newest = max(s.sim_time for s in states if s.command_latency is None)
+    assert (
+        got is not None and newest - answered.sim_time <= got <= newest - answered.sim_time + 0.03
+    )
+    assert test.get_one(KEYS.bridge_reset, RESET, ResetReply).ok
+    assert wait_for(lambda: states[-1].episode == 2 and states[-1].command_latency is None)
+    n = len(states)
+    lock, test2, states2 = rig(BridgeConfig(clock="lockstep", lockstep_wait=0.2))
+    assert test2.get_one(KEYS.bridge_reset, RESET, ResetReply).ok
+    assert wait_for(lambda: bool(states2))
+    test2.publish(KEYS.cmd, command(states2[-1], [0.5, 0.0, 0.0]))
+    assert wait_for(lambda: lock.steps >= 1)
+    assert all(s.command_latency is None for s in states2) and len(states) > n

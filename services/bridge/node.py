@@ -115,7 +115,9 @@ class BridgeNode(Service):
         published: States published; republished: lockstep re-sends of a State;
         steps: lockstep steps taken on a command; timeout_steps: lockstep
         ``hold-step`` steps; held_ticks: realtime ticks spent holding;
-        disturbances: disturbances applied.
+        disturbances: disturbances applied; command_latency: realtime: s of sim
+        time from the newest applied command's ``for_sim_time`` to the tick that
+        first applied it (sent in every State; ``None`` before one, in lock-step).
     """
 
     def __init__(
@@ -160,6 +162,9 @@ class BridgeNode(Service):
         self.timeout_steps = 0
         self.held_ticks = 0
         self.disturbances = 0
+        self.command_latency: float | None = None
+        self._applied: Command | None = None  # the newest command applied (realtime)
+        self._sim_time = 0.0  # of the newest State: the world's time until the next step
 
     @property
     def episode(self) -> int:
@@ -254,6 +259,8 @@ class BridgeNode(Service):
                 self._episode = episode
                 self._cmd = None
                 self._cmd_came.notify_all()
+            self._applied = None
+            self.command_latency = None
             self.holding = True
             self._cond.notify_all()
         self.log.info("reset: episode %d (%s, seed %d)", episode, request.case, request.seed)
@@ -288,9 +295,11 @@ class BridgeNode(Service):
                 qpos=np.asarray(qpos, dtype=np.float64),
                 qvel=np.asarray(qvel, dtype=np.float64),
                 extras={k: np.asarray(v, dtype=np.float64) for k, v in extras.items()},
+                command_latency=self.command_latency,
             )
         )
         self.published += 1
+        self._sim_time = sim_time
         return sim_time
 
     def _realtime_loop(self) -> None:
@@ -307,6 +316,9 @@ class BridgeNode(Service):
                     cmd, received = self._cmd, self._cmd_received
                 fresh = cmd is not None and time.monotonic() - received <= timeout
                 if fresh and cmd is not None:
+                    if cmd is not self._applied:
+                        self._applied = cmd
+                        self.command_latency = max(self._sim_time - cmd.for_sim_time, 0.0)
                     self.bridge.apply_command(cmd.ctrl)
                     if self.holding:
                         self.log.info("commands fresh again: driving")

@@ -31,9 +31,13 @@ period). The node plans from the State predicted at that moment instead: the
 rollout model steps the State ``L`` s ahead under the command the robot is
 still executing (the last one sent), and the environment's moving points go
 ``L`` ahead too (``EnvState.ahead``). ``L`` is the median, over the last
-``latency_window`` iterations, of the wall time from a State's arrival to the
-publication of its command (at most two control periods), so a single slow
-iteration does not throw the next prediction off. In lock-step the latency
+``latency_window`` iterations, of the latency the bridge reports in the State
+(``State.command_latency``: from the State a command answers to the tick that
+applied it, so both network hops and the bridge's tick are in it, measured
+on the robot's clock alone), or, from a bridge that does not report it, of
+the node's own wall time from a State's arrival to its command; at most two
+control periods, so that a single slow iteration does not throw the next
+prediction off. In lock-step the latency
 is zero (the world waits) and nothing is predicted.
 
 Only a plan of the State's own episode is used (a plan of the previous
@@ -431,7 +435,9 @@ class ControllerNode(Service):
         self._publish(state, command)
         self._last_ctrl = command
         if self.options.pace == "realtime":
-            latency = time.monotonic() - self._taken_at
+            latency = state.command_latency
+            if latency is None:  # the bridge does not report it: our own part of it
+                latency = time.monotonic() - self._taken_at
             self._latencies.append(min(max(latency, 0.0), 2 * self.control_period))
         now = time.perf_counter()
         if self._last_iter_at is not None:
