@@ -85,6 +85,12 @@ def add_up_args(p: argparse.ArgumentParser) -> None:
         'e.g. \'{"sampling": {"fine_samples": 40}}\'',
     )
     p.add_argument(
+        "--stick",
+        action="store_true",
+        help="pick-place: every episode moves the stick across the table once "
+        "(as `m3p2i run pick-place --stick`)",
+    )
+    p.add_argument(
         "--predict",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -241,6 +247,8 @@ def _validate(args: argparse.Namespace) -> EpisodeView:
         raise UsageError("threads", "must be >= 0")
     if args.episodes < 0:
         raise UsageError("episodes", "must be >= 0")
+    if args.stick and args.scenario != "pick-place":
+        raise UsageError("stick", f"only pick-place has a stick, not {args.scenario}")
     if args.scenario_config is not None:
         from ..services.controller_nodes import NodeOptionError, configured_scenario
 
@@ -268,6 +276,8 @@ def _children(args: argparse.Namespace, view: EpisodeView) -> list[tuple[str, li
         return view.child_args(service, args.seed, args.clock)
 
     bridge = [*sc, "--clock", args.clock, "--lockstep-wait", "0.5", *extra("bridge")]
+    if args.stick:
+        bridge.append("--stick")
     disturbance = [*sc] if args.scenario != "push-pull" else []
     out = [
         ("bridge", child_command("bridge", ep, robot, bridge)),
@@ -354,6 +364,7 @@ def _result(
             "case": args.case,
             "seed": watch_seed(args),
             "clock": args.clock,
+            "stick": args.stick,
             "workers": args.workers,
             "endpoint": args.listen,
             "transport": "zenoh",

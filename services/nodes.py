@@ -102,7 +102,7 @@ _BRIDGE_FLAGS = {
 
 def add_bridge_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``--scenario --clock --state-rate --command-timeout --control-period
-    --lockstep-wait --lockstep-on-timeout --autostart``."""
+    --lockstep-wait --lockstep-on-timeout --autostart --stick``."""
     g = parser.add_argument_group("bridge")
     g.add_argument(
         "--scenario", default="push-pull", help="simulated scenario (push-pull|pick-place)"
@@ -141,6 +141,12 @@ def add_bridge_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
         "vanilla,2); without "
         "it the bridge publishes nothing until a bridge/reset query",
     )
+    g.add_argument(
+        "--stick",
+        action="store_true",
+        default=None,
+        help="pick-place: every episode moves the stick across the table once",
+    )
     return parser
 
 
@@ -158,10 +164,12 @@ def _autostart(value: str | None) -> AutoStart | None:
 
 def _bridge_config(ns: argparse.Namespace) -> BridgeConfig:
     scenario = _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", SIM_BRIDGES)
+    if getattr(ns, "stick", None) and scenario != "pick-place":
+        raise NodeOptionError(f"--stick: only pick-place has a stick, not {scenario}")
     auto = _autostart(getattr(ns, "autostart", None))
     config = _options(BridgeConfig, ns, _BRIDGE_FLAGS, autostart=auto)
     if auto is not None:
-        bridge = SIM_BRIDGES[scenario]()
+        bridge = _sim_bridge(scenario, ns)
         request = ResetRequest(scenario=bridge.scenario, case=auto.case, seed=auto.seed)
         try:
             bridge.check_reset(request)
@@ -170,10 +178,17 @@ def _bridge_config(ns: argparse.Namespace) -> BridgeConfig:
     return config
 
 
+def _sim_bridge(scenario: str, ns: argparse.Namespace) -> RobotBridge:
+    """The simulated robot of ``scenario`` with its options (``--stick``)."""
+    if scenario == "pick-place":
+        return PickPlaceSimBridge(stick_moving=bool(getattr(ns, "stick", None)))
+    return SIM_BRIDGES[scenario]()
+
+
 def make_bridge(bus: Bus, settings: BusSettings, ns: argparse.Namespace) -> BridgeNode:
     """A :class:`BridgeNode` over a simulated robot of ``--scenario``."""
     config = _bridge_config(ns)
-    bridge = SIM_BRIDGES[getattr(ns, "scenario", None) or "push-pull"]()
+    bridge = _sim_bridge(getattr(ns, "scenario", None) or "push-pull", ns)
     return BridgeNode(
         bus, bridge, config, robot=settings.robot, service_id=settings.service_id, owns_bus=True
     )

@@ -589,3 +589,40 @@ def test_up_pick_place_over_zenoh_repeats_the_in_process_episode(
     ] == [(p["time"], [a["action"] for a in p["alternatives"]]) for p in ref["plans"]]
     assert doc["config"]["transport"] == "zenoh" and doc["disturbances"] == []
     assert time.monotonic() - t0 < 200
+
+
+def test_the_stack_moves_the_stick_with_stick() -> None:
+    """``m3p2i up pick-place --stick`` starts the bridge with ``--stick``: its episodes
+    move the stick across the table (as ``m3p2i run pick-place --stick``); push-pull
+    has no stick, for ``up`` nor for the bridge."""
+    from m3p2i_aip.cli.errors import UsageError as UpUsageError
+    from m3p2i_aip.cli.stack import _children, _validate, add_up_args
+
+    p = argparse.ArgumentParser()
+    add_up_args(p)
+    args = p.parse_args(["pick-place", "--case", "reactive", "--stick"])
+    assert "--stick" in dict(_children(args, _validate(args)))["bridge"]
+    plain = p.parse_args(["pick-place"])
+    assert "--stick" not in dict(_children(plain, _validate(plain)))["bridge"]
+    with pytest.raises(UpUsageError, match="pick-place") as err:
+        _validate(p.parse_args(["push-pull", "--stick"]))
+    assert err.value.field == "stick"
+    with pytest.raises(nodes.NodeOptionError, match="--stick"):
+        nodes.NODE_FACTORIES["bridge"](
+            MemoryNetwork().bus("x"),
+            BusSettings(),
+            _ns(nodes.NODE_ARGUMENTS["bridge"], ["--scenario", "push-pull", "--stick"]),
+        )
+    ns = _ns(nodes.NODE_ARGUMENTS["bridge"], ["--scenario", "pick-place", "--stick"])
+    node = nodes.NODE_FACTORIES["bridge"](MemoryNetwork().bus("x"), BusSettings(), ns)
+    try:
+        assert isinstance(node, BridgeNode) and isinstance(node.bridge, PickPlaceSimBridge)
+        sim = node.bridge
+        sim.reset(ResetRequest(scenario="pick-place", case="reactive", seed=0))
+        _, _, extras, _ = sim.read_state()
+        assert np.linalg.norm(extras["stick_vel"]) > 0.05  # m/s, crossing
+        parked = PickPlaceSimBridge()
+        parked.reset(ResetRequest(scenario="pick-place", case="reactive", seed=0))
+        assert np.linalg.norm(parked.read_state()[2]["stick_vel"]) == 0.0
+    finally:
+        node.bus.close()

@@ -110,13 +110,15 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
     Args:
         cfg: the pick-place configuration (scene, arm, ...); the world is
             built as ``PickPlaceScenario(cfg).world(start)``, as in-process.
+        stick_moving: every episode moves the stick across the table once
+            (``m3p2i run pick-place --stick``); else it stays parked.
 
     Reset takes the case and seed of the request (``vanilla``, ``reactive``,
-    ``shelf``, ``table``; see ``PickPlaceScenario.start``; the stick stays
-    parked); the push-pull pose overrides (``robot_pose``, ``box_pose``,
-    ``goal_pose``) are refused. Disturbances: ``move_object`` / ``steal`` of
-    ``cube_a`` or ``cube_b`` to ``pose`` (x, y, z and, given a quaternion, its
-    yaw; without one the cube keeps its yaw), put down flat and at rest.
+    ``shelf``, ``table``; see ``PickPlaceScenario.start``); the push-pull pose
+    overrides (``robot_pose``, ``box_pose``, ``goal_pose``) are refused.
+    Disturbances: ``move_object`` / ``steal`` of ``cube_a`` or ``cube_b`` to
+    ``pose`` (x, y, z and, given a quaternion, its yaw; without one the cube
+    keeps its yaw), put down flat and at rest.
 
     ``hold`` (commands older than the bridge's timeout) stops the arm and keeps
     the fingers' last command: with the finger channels at zero as well the
@@ -129,10 +131,11 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
     nu = 9
     simulated = True
 
-    def __init__(self, cfg: PickPlaceConfig | None = None) -> None:
+    def __init__(self, cfg: PickPlaceConfig | None = None, stick_moving: bool = False) -> None:
         super().__init__()
         self.bundle = PickPlaceScenario(cfg)
         self.cfg = self.bundle.cfg
+        self.stick_moving = stick_moving
 
         self.seed = 0
         self.moves = 0
@@ -217,7 +220,7 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
             if getattr(request, name) is not None:
                 raise BridgeError(name, "pick-place starts come from the case and seed only")
         try:
-            return self.bundle.start(request.case, request.seed)
+            return self.bundle.start(request.case, request.seed, stick_moving=self.stick_moving)
         except ValueError as exc:
             raise BridgeError("case", str(exc)) from None
 
