@@ -400,14 +400,9 @@ class PickPlaceScenario:
         it is below the effective-sample band."""
         c = self.cfg.controller
         k = self.cfg.sampling.fine_samples
-        if k is None:
-            return c.samples_per_alternative
-        if k < c.eta_bounds[1]:
-            raise ValueError(
-                f"sampling.fine_samples: {k} is below the effective-sample band's upper "
-                f"end eta_bounds[1] = {c.eta_bounds[1]}"
-            )
-        return k
+        return (
+            c.samples_per_alternative if k is None else c.check_samples(k, "sampling.fine_samples")
+        )
 
     def sampled(self, specs: Sequence[CostSpec]) -> list[CostSpec]:
         """The specs the controller samples for a plan's ``specs``: the plan's, and for a

@@ -74,6 +74,17 @@ class ControllerConfig(BaseModel):
             raise ValueError("sampler.sigma: give one value or one per control dimension")
         return self
 
+    def check_samples(self, samples: int, what: str) -> int:
+        """``samples`` if an alternative may have that many, else ValueError naming
+        ``what``: fewer than the effective-sample band's upper end ``eta_bounds[1]``
+        and the temperature update cannot reach its band."""
+        if samples < self.eta_bounds[1]:
+            raise ValueError(
+                f"{what}: {samples} samples, fewer than the effective-sample band's upper "
+                f"end eta_bounds[1] = {self.eta_bounds[1]}"
+            )
+        return samples
+
     @property
     def nu(self) -> int:
         """Number of control dimensions."""

@@ -219,12 +219,7 @@ class M3P2I:
         ValueError if it asks for fewer than the effective-sample band's upper end."""
         if alt.samples is None:
             return self.cfg.samples_per_alternative
-        if alt.samples < self.cfg.eta_bounds[1]:
-            raise ValueError(
-                f"alternative {alt.key!r}: {alt.samples} samples, fewer than the "
-                f"effective-sample band's upper end {self.cfg.eta_bounds[1]}"
-            )
-        return alt.samples
+        return self.cfg.check_samples(alt.samples, f"alternative {alt.key!r}")
 
     def update(self, controls: Array, groups: Sequence[Group], step_costs: Array) -> StepResult:
         """Weights, means and the blended command from the evaluated samples.
