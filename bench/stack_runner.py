@@ -87,7 +87,7 @@ class StackRunner:
         self.prepare(skill)
         args = argparse.Namespace(
             scenario="push-pull", case=case, timeout=self.timeout, quiet=True, robot=self.robot,
-            clock="lockstep", workers=0, listen=self.endpoint, seed=seed,
+            clock="lockstep", workers=0, listen=self.endpoint, seed=seed, stick=False,
         )  # fmt: skip
         stop = threading.Event()
         publisher: threading.Thread | None = None
