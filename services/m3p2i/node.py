@@ -26,7 +26,7 @@ Pacing (``pace``):
 Latency prediction (realtime, ``predict_latency``; the scenario's default:
 on for pick-place, off for push-pull, where it made realtime runs slower): the world
 does not wait for the command, which takes effect an iteration's time after
-the State it answers (35 to 50 ms for pick-place on 2 cores, about a control
+the State it answers (30 to 60 ms for pick-place on 2 cores, about a control
 period). The node plans from the State predicted at that moment instead: the
 rollout model steps the State ``L`` s ahead under the command the robot is
 still executing (the last one sent), and the environment's moving points go
@@ -415,6 +415,7 @@ class ControllerNode(Service):
         if plan is None:
             zero = np.zeros(self.ccfg.nu)
             self._publish(state, zero)
+            self._last_ctrl = zero
             return zero
         alternatives = list(plan.alternatives)
         t0 = time.perf_counter()
