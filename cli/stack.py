@@ -247,8 +247,13 @@ def _validate(args: argparse.Namespace) -> EpisodeView:
         raise UsageError("threads", "must be >= 0")
     if args.episodes < 0:
         raise UsageError("episodes", "must be >= 0")
-    if args.stick and args.scenario != "pick-place":
-        raise UsageError("stick", f"only pick-place has a stick, not {args.scenario}")
+    from ..services.nodes import NodeOptionError as BridgeOptionError
+    from ..services.nodes import check_stick
+
+    try:
+        check_stick(args.scenario, args.stick)
+    except BridgeOptionError as exc:
+        raise UsageError("stick", str(exc).removeprefix("--stick: ")) from None
     if args.scenario_config is not None:
         from ..services.controller_nodes import NodeOptionError, configured_scenario
 

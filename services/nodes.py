@@ -49,6 +49,7 @@ __all__ = [
     "add_disturbance_arguments",
     "add_node_arguments",
     "add_observer_arguments",
+    "check_stick",
     "validate_node_args",
 ]
 
@@ -164,8 +165,7 @@ def _autostart(value: str | None) -> AutoStart | None:
 
 def _bridge_config(ns: argparse.Namespace) -> BridgeConfig:
     scenario = _choice("--scenario", getattr(ns, "scenario", None) or "push-pull", SIM_BRIDGES)
-    if getattr(ns, "stick", None) and scenario != "pick-place":
-        raise NodeOptionError(f"--stick: only pick-place has a stick, not {scenario}")
+    check_stick(scenario, bool(getattr(ns, "stick", None)))
     auto = _autostart(getattr(ns, "autostart", None))
     config = _options(BridgeConfig, ns, _BRIDGE_FLAGS, autostart=auto)
     if auto is not None:
@@ -176,6 +176,12 @@ def _bridge_config(ns: argparse.Namespace) -> BridgeConfig:
         except BridgeError as exc:
             raise NodeOptionError(f"--autostart: {exc}") from None
     return config
+
+
+def check_stick(scenario: str, stick: bool) -> None:
+    """``--stick``: NodeOptionError naming it unless ``scenario`` has a stick (pick-place)."""
+    if stick and scenario != "pick-place":
+        raise NodeOptionError(f"--stick: only pick-place has a stick, not {scenario}")
 
 
 def _sim_bridge(scenario: str, ns: argparse.Namespace) -> RobotBridge:

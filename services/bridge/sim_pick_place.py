@@ -123,7 +123,7 @@ class PickPlaceSimBridge(SteppedWorldBridge[PickPlaceWorld]):
     ``hold`` (commands older than the bridge's timeout) stops the arm and keeps
     the fingers' last command: with the finger channels at zero as well the
     velocity servos stop squeezing and a held cube falls out within 0.2 s. A
-    controller stalled over the timeout (0.13-0.15 s for a new side-grasp plan
+    controller stalled over the timeout (a new side-grasp plan, then 0.13-0.15 s,
     plus its iteration, in ``--clock realtime``) dropped cube A that way, onto B.
     """
 

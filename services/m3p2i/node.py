@@ -236,9 +236,12 @@ class ControllerNode(Service):
             predict = bool(getattr(self.scenario, "predict_latency", False))
         self.predict = predict and self.options.pace == "realtime"
         self._last_ctrl: Array | None = None
-        # a private copy of the rollout model: the prediction changes its timestep
-        predict_model = copy.deepcopy(self.scenario.rollout_model)
-        self._predict = (predict_model, mujoco.MjData(predict_model))
+        # a private copy of the rollout model (the prediction changes its timestep),
+        # made only for a node that predicts
+        self._predict: tuple[mujoco.MjModel, mujoco.MjData] | None = None
+        if self.predict:
+            model = copy.deepcopy(self.scenario.rollout_model)
+            self._predict = (model, mujoco.MjData(model))
         self._unanswered: State | None = None
         self._plan: Plan | None = None
         self._episode: int | None = None
@@ -358,7 +361,7 @@ class ControllerNode(Service):
     def _ahead(self) -> float:
         """How far ahead (s) to predict the State: the median latency of the last
         iterations in realtime with ``predict_latency``, else 0."""
-        if not (self.predict and self._latencies):
+        if not self._latencies:
             return 0.0
         return float(statistics.median(self._latencies))
 
@@ -423,7 +426,11 @@ class ControllerNode(Service):
         state0 = self.scenario.rollout_state_from(state.qpos, state.qvel, state.sim_time)
         env = env_from_extras(dict(state.extras), state.sim_time)
         ahead = 0.0
-        if self._last_ctrl is not None and (ahead := self._ahead()) > 0:
+        if (
+            self._predict is not None
+            and self._last_ctrl is not None
+            and (ahead := self._ahead()) > 0
+        ):
             m, d = self._predict
             state0 = advance_state(m, d, state0, self._last_ctrl, ahead)
             env = env.ahead(ahead)
@@ -435,7 +442,7 @@ class ControllerNode(Service):
             command = np.zeros(self.ccfg.nu)
         self._publish(state, command)
         self._last_ctrl = command
-        if self.options.pace == "realtime":
+        if self.predict:
             latency = state.command_latency
             if latency is None:  # the bridge does not report it: our own part of it
                 latency = time.monotonic() - self._taken_at
