@@ -36,6 +36,7 @@ from .types import Array, CostFn, CostSpec, EnvState, SensorLayout, Trajectory
 
 __all__ = [
     "BoundSkills",
+    "BrakingWorld",
     "Column",
     "DisturbanceSchedule",
     "EpisodeTracker",
@@ -113,6 +114,16 @@ class World(Protocol):
 
     def apply_disturbance(self, disturbance: Disturbance) -> None:
         """Move an object, start an obstacle, ...; :class:`FieldError` if impossible."""
+        ...
+
+
+@runtime_checkable
+class BrakingWorld(World, Protocol):
+    """A world whose robot can be stopped faster than by stepping its holding command."""
+
+    def brake(self, hold: Array, duration: float) -> None:
+        """Step ``duration`` s with ``hold`` (nu,), the robot's drives braking at their
+        force limit until it stands (see :class:`~.brake.VelocityBrake`)."""
         ...
 
 

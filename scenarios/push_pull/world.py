@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from ...core.brake import VelocityBrake
 from ...core.scenario import FieldError, Reading
 from ...core.types import Array, EnvState
 from ...schemas.messages import Disturbance
@@ -98,6 +99,7 @@ class PushPullWorld:
         self._box_qadr = m.jnt_qposadr[m.joint("box").id]
         self._box_vadr = m.jnt_dofadr[m.joint("box").id]
         self.obstacle_contacts = ContactCounter()
+        self._brake: VelocityBrake | None = None
         self.reset(start)
 
     def reset(self, start: Start) -> None:
@@ -184,9 +186,21 @@ class PushPullWorld:
 
     def step(self, ctrl: Array, duration: float) -> None:
         """Hold ``ctrl`` [vx, vy, suction] for ``duration`` seconds of sim time."""
+        self._advance(ctrl, duration, None)
+
+    def brake(self, hold: Array, duration: float) -> None:
+        """``hold`` for ``duration`` s, the robot's two drives braking at their force
+        limit (200 N on 10 kg by default) until it stands."""
+        if self._brake is None:
+            self._brake = VelocityBrake(self.model)
+        self._advance(hold, duration, self._brake)
+
+    def _advance(self, ctrl: Array, duration: float, brake: VelocityBrake | None) -> None:
         self.data.ctrl[:] = ctrl
         n = max(1, int(round(duration / self.model.opt.timestep)))
         for _ in range(n):
+            if brake is not None:
+                self.data.ctrl[:] = brake.ctrl(self.data, ctrl)
             self._move_obstacle(self.model.opt.timestep)
             mujoco.mj_step(self.model, self.data)
             self._scan_obstacle_contacts()

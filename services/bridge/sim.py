@@ -17,7 +17,7 @@ from collections.abc import Mapping
 import numpy as np
 from pydantic import JsonValue
 
-from ...core.scenario import FieldError, Scenario, World
+from ...core.scenario import BrakingWorld, FieldError, Scenario, World
 from ...schemas.messages import Disturbance, ResetRequest
 from .base import Array, BridgeError, RobotBridge, RobotReading
 
@@ -46,6 +46,7 @@ class SimBridge(RobotBridge):
         self.defaults: dict[str, JsonValue] = dict(options or {})
         self.world: World | None = None
         self._ctrl = np.zeros(self.nu)
+        self._holding = False  # since hold(), until the next command or reset
 
     def _request(self, request: ResetRequest) -> ResetRequest:
         if not self.defaults:
@@ -73,6 +74,7 @@ class SimBridge(RobotBridge):
             raise BridgeError(exc.field, exc.reason) from None
         self.world = world
         self._ctrl = np.zeros(self.nu)  # a new episode starts still, tools idle
+        self._holding = False
         self.episode += 1
         _log.info(
             "episode %d: %s case %s seed %d", self.episode, self.scenario, request.case,
@@ -91,14 +93,21 @@ class SimBridge(RobotBridge):
     def apply_command(self, ctrl: Array) -> None:
         """Keep ``ctrl`` (``nu`` values; MuJoCo clamps to the actuators' ranges)."""
         self._ctrl = self.check_ctrl(ctrl).copy()
+        self._holding = False
 
     def hold(self) -> None:
-        """The scenario's holding command after the current one (a tool keeps its grip)."""
+        """The scenario's holding command after the current one (a tool keeps its grip);
+        a world that brakes its robot (:class:`BrakingWorld`) does so until it stands."""
         self._ctrl = self.bundle.hold_command(self._ctrl)
+        self._holding = True
 
     def advance(self, duration: float) -> None:
-        """Step the world ``duration`` s of sim time with the command."""
-        self._world().step(self._ctrl, duration)
+        """Step the world ``duration`` s of sim time with the command (braking while held)."""
+        world = self._world()
+        if self._holding and isinstance(world, BrakingWorld):
+            world.brake(self._ctrl, duration)
+        else:
+            world.step(self._ctrl, duration)
 
     def apply_disturbance(self, disturbance: Disturbance) -> None:
         """The world applies it (:class:`BridgeError` names the field it refuses)."""
