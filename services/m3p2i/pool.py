@@ -556,6 +556,7 @@ class WorkerPool:
 
         first = cutoff_for(sum(s.stop - s.start for s in (*missing, *waiting.values())))
         cutoff = first if first > time.perf_counter() else deadline
+        waited = entered  # when the last wait for replies ended
         while waiting:
             outstanding = sum(s.stop - s.start for s in (*missing, *waiting.values()))
             cutoff = max(cutoff, cutoff_for(outstanding))
@@ -563,6 +564,7 @@ class WorkerPool:
             if remaining <= 0:
                 break
             done, _ = wait_futures(list(waiting), timeout=remaining, return_when=FIRST_COMPLETED)
+            waited = time.perf_counter()
             for fut in done:
                 s = waiting.pop(fut)
                 assert s.pending is not None
@@ -575,7 +577,8 @@ class WorkerPool:
         missing.extend(waiting.values())
         for s in missing:
             self._record_timeout(s.who, gone=s.who in gone)
-        late_ms = (time.perf_counter() - max(deadline, entered)) * 1e3
+        # the wait itself, not the bookkeeping after it (taking in what came, benching)
+        late_ms = (waited - max(deadline, entered)) * 1e3
         with self._lock:
             if late_ms > 1.0:
                 self.late_waits += 1
@@ -660,9 +663,10 @@ class WorkerPool:
 
         ``pool.eval`` (ms of the latest evaluation), ``pool.dropped`` /
         ``pool.redone`` (samples of the latest iteration), ``pool.workers``
-        (live remote workers), ``pool.late_waits`` (collections that waited for
-        replies more than 1 ms past the deadline), ``pool.max_late_ms`` (the longest
-        such wait), ``pool.overruns`` (collections that began past the deadline: the
+        (live remote workers), ``pool.late_waits`` (collections whose wait for
+        replies ended more than 1 ms past the deadline; taking in the replies and
+        benching a worker after it are not waiting), ``pool.max_late_ms`` (the
+        longest such wait), ``pool.overruns`` (collections that began past the deadline: the
         local slice took longer), ``pool.max_miss_streak`` (most iterations in a row
         with a remote slice missing), ``pool.long_streak_misses`` (iterations that were
         the third or later of such a streak), and per participant ``pool.<id>.samples``,
