@@ -346,7 +346,7 @@ class BridgeNode(Service):
     def setup(self) -> None:
         """Declare the State publisher, the Command/Disturbance subscriptions, the reset
         queryable; make the autostart reset; start the clock thread."""
-        self._state_pub = self.bus.publisher(self.keys.state, State)
+        self._state_pub = self.bus.publisher(self.keys.state, State, control=True)
         # the handler only stores the command and wakes the clock thread: on the
         # transport's thread, one thread hand-off less per control step
         self.bus.subscribe(self.keys.cmd, Command, self._on_command, on_transport_thread=True)

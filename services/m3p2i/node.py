@@ -359,7 +359,7 @@ class ControllerNode(Service):
     def setup(self) -> None:
         """Pool, publisher, subscriptions, queryables and the control thread."""
         self.pool = self._new_pool()
-        self._cmd = self.bus.publisher(self.keys.cmd, Command)
+        self._cmd = self.bus.publisher(self.keys.cmd, Command, control=True)
         # both handlers only store the message and wake the control thread: they run
         # on the transport's thread, saving a worker thread's wake-up per State
         self.bus.subscribe(self.keys.plan, Plan, self._on_plan, on_transport_thread=True)

@@ -407,11 +407,18 @@ class Bus(ABC):
         self._closed = False
 
     # -- typed API ----------------------------------------------------------------
-    def publisher(self, key: str, model: type[M]) -> Publisher[M]:
-        """Declare a typed publisher on ``key`` (a concrete key expression)."""
+    def publisher(self, key: str, model: type[M], *, control: bool = False) -> Publisher[M]:
+        """Declare a typed publisher on ``key`` (a concrete key expression).
+
+        ``control``: the control loop's own stream (the bridge's States, the
+        controller's Commands). A transport with priorities sends it ahead of
+        other traffic on every link and hop, unbatched (Zenoh: priority
+        ``REAL_TIME``, ``express``), so that a burst of large payloads on the
+        same links (a recording, a flood of junk) does not queue or drop it.
+        """
         self._check_open()
         validate_key_expr(key)
-        send, closer = self._declare_publisher(key)
+        send, closer = self._declare_publisher(key, control=control)
         stats = self.stats
 
         def counted(payload: bytes) -> None:
@@ -812,8 +819,11 @@ class Bus(ABC):
         """Send ``payload`` on ``key`` once (``block``: never dropped for congestion)."""
 
     @abstractmethod
-    def _declare_publisher(self, key: str) -> tuple[Callable[[bytes], None], Closer]:
-        """Declare a publisher; return its send function and its closer."""
+    def _declare_publisher(
+        self, key: str, *, control: bool = False
+    ) -> tuple[Callable[[bytes], None], Closer]:
+        """Declare a publisher (``control``: see :meth:`publisher`); return its send
+        function and its closer."""
 
     @abstractmethod
     def _subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> Closer:

@@ -179,8 +179,10 @@ class MemoryBus(Bus):
     def _put(self, key: str, payload: bytes, *, block: bool = False) -> None:
         self.network.put(key, payload)  # delivered at once: nothing to block on
 
-    def _declare_publisher(self, key: str) -> tuple[Callable[[bytes], None], Closer]:
-        network = self.network
+    def _declare_publisher(
+        self, key: str, *, control: bool = False
+    ) -> tuple[Callable[[bytes], None], Closer]:
+        network = self.network  # one process, no queues: every stream is delivered at once
         return (lambda payload: network.put(key, payload)), (lambda: None)
 
     def _subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> Closer:

@@ -75,8 +75,15 @@ class ZenohBus(Bus):
         else:
             self.session.put(key, payload)
 
-    def _declare_publisher(self, key: str) -> tuple[Callable[[bytes], None], Closer]:
-        publisher = self.session.declare_publisher(key)
+    def _declare_publisher(
+        self, key: str, *, control: bool = False
+    ) -> tuple[Callable[[bytes], None], Closer]:
+        if control:
+            publisher = self.session.declare_publisher(
+                key, priority=zenoh.Priority.REAL_TIME, express=True
+            )
+        else:
+            publisher = self.session.declare_publisher(key)
         return publisher.put, _undeclarer(publisher)
 
     def _subscribe(self, key_expr: str, on_sample: Callable[[str, bytes], None]) -> Closer:
