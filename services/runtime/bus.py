@@ -412,9 +412,9 @@ class Bus(ABC):
 
         ``control``: the control loop's own stream (the bridge's States, the
         controller's Commands). A transport with priorities sends it ahead of
-        other traffic on every link and hop, unbatched (Zenoh: priority
-        ``REAL_TIME``, ``express``), so that a burst of large payloads on the
-        same links (a recording, a flood of junk) does not queue or drop it.
+        other traffic on every link and hop (Zenoh: priority ``REAL_TIME``), so
+        that a burst of large payloads on the same links (a recording, a flood of
+        junk) does not queue or drop it.
         """
         self._check_open()
         validate_key_expr(key)

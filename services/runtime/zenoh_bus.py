@@ -79,9 +79,9 @@ class ZenohBus(Bus):
         self, key: str, *, control: bool = False
     ) -> tuple[Callable[[bytes], None], Closer]:
         if control:
-            publisher = self.session.declare_publisher(
-                key, priority=zenoh.Priority.REAL_TIME, express=True
-            )
+            # not express: an express message takes a batch of its own, and the
+            # priority's queue holds few batches (a soak lost 15 States that way)
+            publisher = self.session.declare_publisher(key, priority=zenoh.Priority.REAL_TIME)
         else:
             publisher = self.session.declare_publisher(key)
         return publisher.put, _undeclarer(publisher)
