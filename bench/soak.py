@@ -4,7 +4,8 @@ One supervised realtime stack (``bench/live.py``) runs episodes of one case
 with seeds ``first_seed``, ``first_seed + 1``, ... until ``minutes`` have passed
 (the episode running then is finished). The report:
 
-- ``episodes``, ``successes``, ``failures`` (each failed episode's seed and end);
+- ``episodes``, ``successes``, ``failures`` (each failed episode's seed and end, and
+  in ``detail`` the scenario's result fields, the controller's rate and its last plans);
 - ``lost``: messages missing by sequence number in every stream this process
   receives (States, Commands, Observations, Plans, each service's Health; Zenoh
   delivers them reliably over TCP), with ``lost_by_stream``, and what this
@@ -99,6 +100,16 @@ class _Memory:
         return table, round(growth, 4)
 
 
+def _failure_detail(result: dict[str, Any]) -> dict[str, Any]:
+    """A failed episode's own figures (the scenario's result fields, the controller's
+    rate, its wall time) and its last plans, without the rest of the result."""
+    skip = {"scenario", "case", "success", "time", "end", "config", "plans"}
+    detail = {k: v for k, v in result.items() if k not in skip}
+    detail["last_plans"] = result.get("plans", [])[-3:]
+    detail["wall_s"] = result.get("config", {}).get("wall_s")
+    return detail
+
+
 def run_soak(
     scenario: Scenario,
     *,
@@ -123,6 +134,8 @@ def run_soak(
                 result = live.episode(case, seed)
                 episodes.append({"seed": seed, "success": bool(result["success"]),
                                  "time": result["time"], "end": result["end"]})  # fmt: skip
+                if not result["success"]:  # what it ended in, to look into it later
+                    episodes[-1]["detail"] = _failure_detail(result)
             except Exception as exc:  # a failed episode is the report's, not a crash
                 episodes.append({"seed": seed, "success": False, "time": None,
                                  "end": f"{type(exc).__name__}: {exc}"})  # fmt: skip
