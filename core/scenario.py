@@ -79,18 +79,15 @@ class ScenarioConfig(BaseModel):
     """What every scenario's configuration has (bundles subclass it and add theirs).
 
     controller: the M3P2I parameters; control_period: sim seconds between
-    controller iterations (0.04 s = 25 Hz); state_rate: how many States a
-    second its realtime bridge publishes by default (every subscriber decodes
-    each one, on the cores the controller needs); observer: the thresholds of
-    the symbolic observer (a model of the bundle's; its fields are the
-    ``--<field>`` options of ``run``, ``up`` and ``serve observer``).
+    controller iterations (0.04 s = 25 Hz); observer: the thresholds of the
+    symbolic observer (a model of the bundle's; its fields are the ``--<field>``
+    options of ``run``, ``up`` and ``serve observer``).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     controller: ControllerConfig
     control_period: float = Field(default=0.04, gt=0)
-    state_rate: float = Field(default=100.0, gt=0, le=1000.0)
     observer: BaseModel
 
 

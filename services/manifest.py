@@ -71,12 +71,6 @@ class BridgeOptions(BridgeConfig):
         le=10.0,
         description="lockstep: sim time per command, s (default: the scenario's)",
     )
-    state_rate: float | None = Field(  # type: ignore[assignment]
-        default=None,
-        gt=0.0,
-        le=1000.0,
-        description="realtime State rate, Hz (default: the scenario's)",
-    )
     autostart: AutoStart | None = Field(
         default=None,
         description="reset to benchmark CASE,SEED at start (e.g. middle-corner,0); without "
@@ -210,19 +204,15 @@ def _scenario(inputs: Inputs) -> Scenario:
 
 
 #: BridgeOptions fields that are not the node's config.
-_NOT_CONFIG = {
-    "scenario", "control_period", "state_rate", "autostart", "hardware", "hardware_config",
-}  # fmt: skip
+_NOT_CONFIG = {"scenario", "control_period", "autostart", "hardware", "hardware_config"}
 
 
 def _bridge_config(inputs: Inputs) -> BridgeConfig:
     opts = inputs.options
     assert isinstance(opts, BridgeOptions)
-    cfg = _scenario(inputs).cfg
-    period = opts.control_period or cfg.control_period
-    rate = opts.state_rate or cfg.state_rate
+    period = opts.control_period or _scenario(inputs).cfg.control_period
     values = opts.model_dump(exclude=_NOT_CONFIG)
-    return BridgeConfig(**values, control_period=period, state_rate=rate, autostart=opts.autostart)
+    return BridgeConfig(**values, control_period=period, autostart=opts.autostart)
 
 
 @dataclass(frozen=True)

@@ -150,10 +150,7 @@ class PickPlaceConfig(ScenarioConfig):
 
     control_period: seconds of sim time between controller iterations
     (0.04 s = 25 Hz); the controller's ``dt`` is the rollout model's control
-    step (a whole multiple of ``scene.rollout_timestep``). state_rate: 50 Hz,
-    twice the control rate: this scenario's States are large and its fine world
-    costly, and at 100 Hz the four services that decode every State took
-    about half a core from the controller in realtime (docs/tuning-log.md).
+    step (a whole multiple of ``scene.rollout_timestep``).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -166,7 +163,6 @@ class PickPlaceConfig(ScenarioConfig):
     sampling: SamplingConfig = SamplingConfig()
     controller: ControllerConfig = Field(default_factory=_default_controller)
     control_period: float = Field(default=0.04, gt=0)
-    state_rate: float = Field(default=50.0, gt=0, le=1000.0)
 
 
 def gripper_bounds(
