@@ -55,21 +55,19 @@ class VelocityBrake:
         self._dofs = model.jnt_dofadr[joints]  # (k,) their joints' dofs
         self._full = np.zeros((model.nv, model.nv))  # the inertia matrix, dense
         self._kv = model.actuator_gainprm[self.actuators, 0].copy()  # (k,) N s/m or N m s/rad
-        big = np.inf
         limited = model.actuator_forcelimited[self.actuators].astype(bool)
-        self._fmax = np.where(limited, model.actuator_forcerange[self.actuators, 1], big)
-        self._fmin = np.where(limited, model.actuator_forcerange[self.actuators, 0], -big)
+        self._fmax = np.where(limited, model.actuator_forcerange[self.actuators, 1], np.inf)
+        self._fmin = np.where(limited, model.actuator_forcerange[self.actuators, 0], -np.inf)
         climited = model.actuator_ctrllimited[self.actuators].astype(bool)
-        self._cmin = np.where(climited, model.actuator_ctrlrange[self.actuators, 0], -big)
-        self._cmax = np.where(climited, model.actuator_ctrlrange[self.actuators, 1], big)
+        self._cmin = np.where(climited, model.actuator_ctrlrange[self.actuators, 0], -np.inf)
+        self._cmax = np.where(climited, model.actuator_ctrlrange[self.actuators, 1], np.inf)
         self._dt = float(model.opt.timestep)
         self._model = model
 
     def ctrl(self, data: mujoco.MjData, hold: Array) -> Array:
         """``hold`` (nu,) with each velocity actuator that it commands to 0 replaced by the
         command that stops its joint within one step of ``data``'s model, its force within
-        the limit
-        (needs ``data``'s inertia of the current state, as after ``mj_step``)."""
+        the limit (``data`` as after ``mj_step``: its inertia is the current state's)."""
         out = np.array(hold, dtype=np.float64, copy=True)
         if not len(self.actuators):
             return out

@@ -22,6 +22,7 @@ from tests.support import watchdog
 KEYS = RobotKeys("r1")
 JUNK = 40_000_000  # bytes per junk payload: past the codec's bound, rejected and counted
 N = 300  # States, at 100 Hz
+WARM = N + 1  # the episode number of the States sent until the route is up
 
 _watchdog = watchdog(60.0)
 
@@ -40,9 +41,7 @@ def _lost_under_jam(control: bool) -> int:
             got: list[int] = []
             sub.subscribe(KEYS.state, State, lambda s: got.append(s.episode))
             publisher = pub.publisher(KEYS.state, State, control=control)
-            warm = State(
-                robot="r1", scenario="x", episode=100000, qpos=np.zeros(9), qvel=np.zeros(8)
-            )
+            warm = State(robot="r1", scenario="x", episode=WARM, qpos=np.zeros(9), qvel=np.zeros(8))
             deadline = time.monotonic() + 10
             while not got and time.monotonic() < deadline:  # the route is up
                 publisher.put(warm)
@@ -62,10 +61,10 @@ def _lost_under_jam(control: bool) -> int:
                 time.sleep(0.01)
             th.join(timeout=30)
             deadline = time.monotonic() + 10
-            while len(set(got) - {100000}) < N and time.monotonic() < deadline:
+            while len(set(got) - {WARM}) < N and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert sub.stats.get(KEYS.state).rejected >= 1, "the junk reached the subscriber"
-            return N - len(set(got) - {100000})
+            return N - len(set(got) - {WARM})
         finally:
             for bus in (pub, jam, sub):
                 bus.close()

@@ -231,14 +231,14 @@ def test_a_bridge_without_the_package_runs_an_episode(tmp_path: Path) -> None:
     first episode that ran to its end and failed is run once more, in a fresh stack.
     """
     for attempt in range(2):
-        stack, outs, states, replies = _minimal_bridge_episode(tmp_path / f"try{attempt}")
+        run_dir = tmp_path / f"try{attempt}"
+        stack, outs, states, replies = _minimal_bridge_episode(run_dir)
         failed_episode = stack.returncode == 1 and "result: FAIL" in outs[0]
         if not (failed_episode and attempt == 0):
             break
         print(f"first episode failed, run again: {outs[0].strip().splitlines()[-1]}")
-    tmp_path = tmp_path / f"try{attempt}"
     assert stack.returncode == 0, outs[0][-3000:] + "\nbridge:\n" + outs[1][-3000:]
-    doc = json.loads((tmp_path / "up.json").read_text())
+    doc = json.loads((run_dir / "up.json").read_text())
     assert doc["success"] and doc["pos_error"] < 0.3, doc
     assert "imported m3p2i_aip" not in outs[1] and "Traceback" not in outs[1], outs[1]
     assert len(states) > 100
