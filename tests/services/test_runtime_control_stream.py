@@ -61,9 +61,13 @@ def _lost_under_jam(control: bool) -> int:
                 time.sleep(0.01)
             th.join(timeout=30)
             deadline = time.monotonic() + 10
-            while len(set(got) - {WARM}) < N and time.monotonic() < deadline:
+
+            def rejected() -> int:  # junk payloads the subscriber's codec refused
+                return sub.stats.get(KEYS.state).rejected
+
+            while (len(set(got) - {WARM}) < N or not rejected()) and time.monotonic() < deadline:
                 time.sleep(0.1)
-            assert sub.stats.get(KEYS.state).rejected >= 1, "the junk reached the subscriber"
+            assert rejected() >= 1, "the junk reached the subscriber"
             return N - len(set(got) - {WARM})
         finally:
             for bus in (pub, jam, sub):
