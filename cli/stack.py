@@ -194,7 +194,7 @@ def cmd_up(args: argparse.Namespace, flags: ScenarioFlags | None) -> int:
             with (
                 open_bus(local_peer_settings(args.listen, args.robot, "up")) as bus,
                 recording(bus, args.record, args.robot, scenario=scenario.name),
-                stack_video(bus, args.video, args.robot, scenario, size),
+                stack_video(bus, args.video, args.robot, scenario, size) as video_end,
             ):
                 wait_for_tokens(bus, stack_tokens(config), [stack], args.start_timeout)
                 if not args.quiet:
@@ -217,6 +217,7 @@ def cmd_up(args: argparse.Namespace, flags: ScenarioFlags | None) -> int:
                     result["config"].update(
                         clock=args.clock, workers=args.workers, endpoint=args.listen
                     )
+                    video_end(result)
                     done += 1
                     print(result_line(scenario, result, f"episode={done} seed={seed} "),
                           flush=True)  # fmt: skip

@@ -19,9 +19,10 @@ import argparse
 import contextlib
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ..core.scenario import Scenario
 from ..services.loop import EpisodeResult, StepRecord
@@ -128,20 +129,31 @@ class RunOutputs:
             print(f"plot: {self.plot}", flush=True)
 
 
+def _no_video(result: Mapping[str, Any]) -> None:
+    return None
+
+
 @contextlib.contextmanager
 def stack_video(
     bus: Bus, path: Path | None, robot: str, scenario: Scenario, size: tuple[int, int]
-) -> Iterator[None]:
+) -> Iterator[Callable[[Mapping[str, Any]], None]]:
     """``up --video``: follow the robot's States and controller states while the block
-    runs, render them into ``path`` when it ends (also on Ctrl-C)."""
+    runs, render them into ``path`` when it ends (also on Ctrl-C). The block is given
+    the function to call with each episode's result (``follow_episode``'s): that
+    episode's frames stop at its end, where its result is written."""
     if path is None:
-        yield
+        yield _no_video
         return
     from ..services.render.stack import StackFrames, render_episodes
 
     frames = StackFrames(bus, robot, scenario)
+
+    def ended(result: Mapping[str, Any]) -> None:
+        note = f"{result['end']} at {result['time']:.2f} s"
+        frames.end(int(result["config"]["episode"]), float(result["time"]), note)
+
     try:
-        yield
+        yield ended
     finally:
         frames.close()
         print(f"video: rendering {path} ...", file=sys.stderr, flush=True)

@@ -339,6 +339,7 @@ def _result(
             "config": {
                 "case": episode.case,
                 "seed": episode.seed,
+                "episode": watch.episode,
                 "options": dict(episode.options),
                 "transport": "zenoh",
                 "wall_s": round(wall, 2),

@@ -7,7 +7,10 @@ fourth at 100 Hz in realtime); for each kept State a thread of its own asks
 its rollout, ``services/m3p2i/inspect.py``) and keeps the replies by sim time.
 :meth:`StackFrames.episodes` pairs every kept State with the controller's
 iteration on that State (or, in realtime, the newest one before it), so a
-frame shows what the controller did from what the bridge published. Nothing is
+frame shows what the controller did from what the bridge published. An episode
+whose end is known (:meth:`StackFrames.end`, from its result) stops at the
+State of its end: the stack goes on stepping until the next reset or until
+``up`` stops, and those States are not the episode's. Nothing is
 rendered while the stack runs: the frames are rendered afterwards
 (:func:`render_episodes`), so the video costs the episode no CPU but the
 queries.
@@ -45,6 +48,7 @@ class StackFrames:
         self._states: dict[int, list[State]] = {}
         self._controller: dict[int, dict[float, ControllerState]] = {}
         self._next: dict[int, float] = {}
+        self._ends: dict[int, tuple[float, str]] = {}
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.queries = 0
@@ -83,6 +87,17 @@ class StackFrames:
             with self._lock:
                 self._controller.setdefault(cs.episode, {})[round(cs.sim_time, 6)] = cs
 
+    def end(self, episode: int, sim_time: float, note: str = "") -> None:
+        """Episode ``episode`` ended at ``sim_time`` (s): its frames stop there, and its
+        last frame is held with ``note`` written on it."""
+        with self._lock:
+            self._ends[episode] = (sim_time, note)
+
+    def note(self, episode: int) -> str:
+        """The note of ``episode``'s end ("" while its end is not known)."""
+        with self._lock:
+            return self._ends.get(episode, (0.0, ""))[1]
+
     def close(self) -> None:
         """Stop following (the frames kept so far stay)."""
         self._stop.set()
@@ -98,12 +113,16 @@ class StackFrames:
         with self._lock:
             states = {e: list(s) for e, s in self._states.items()}
             ctrl = {e: dict(c) for e, c in self._controller.items()}
+            ends = {e: t for e, (t, _) in self._ends.items()}
         out: list[tuple[int, list[Frame]]] = []
         for episode in sorted(states):
             by_time = ctrl.get(episode, {})
             times = sorted(by_time)
             frames: list[Frame] = []
+            last = ends.get(episode, float("inf")) + 1e-9
             for st in states[episode]:
+                if st.sim_time > last:
+                    break
                 i = bisect.bisect_right(times, round(st.sim_time, 6) + 1e-9) - 1
                 cs = by_time[times[i]] if i >= 0 else None
                 frames.append(_frame(st, cs))
@@ -130,18 +149,21 @@ def render_episodes(
     ends: Callable[[int], str] | None = None,
 ) -> EpisodeVideo | None:
     """Render every episode ``frames`` holds into one MP4 at ``path`` (each ends held for
-    a second, with ``ends(episode)`` written on it); None if no State came."""
+    a second, with ``ends(episode)`` written on it, by default the note given to
+    :meth:`StackFrames.end`); None if no State came."""
     episodes = [(e, f) for e, f in frames.episodes() if f]
     if not episodes:
         log.warning("no State of %s came: no video written", frames.scenario.name)
         return None
     video = EpisodeVideo(frames.scenario, path, width=width, height=height,
                          fps=1.0 / frames.period)  # fmt: skip
+    note = ends or frames.note
     try:
         for episode, fs in episodes:
             for f in fs:
                 video.add(f)
-            video.finish(note=f"episode {episode}: {ends(episode)}" if ends else "")
+            end = note(episode)
+            video.finish(note=f"episode {episode}: {end}" if end else "")
     finally:
         video.close()
     return video

@@ -67,3 +67,12 @@ def test_a_lockstep_episode_from_the_bus_into_a_video(stack, tmp_path: Path) -> 
     assert info.fps == 25.0 and info.frames == len(fs) + 25
     images = read_frames(tmp_path / "up.mp4")
     assert np.abs(images[0].astype(int) - images[len(fs) - 1]).mean() > 0.5
+    # its end known (up gives it the result): the frames stop at the end's State, and
+    # the States the stack stepped on after it are not the episode's
+    end = fs[len(fs) // 2].state.sim_time
+    frames.end(episode, end, "success at the middle")
+    ((_, ended),) = frames.episodes()
+    assert len(ended) == len(fs) // 2 + 1 and ended[-1].state.sim_time == end
+    assert frames.note(episode) == "success at the middle"
+    video = render_episodes(frames, tmp_path / "ended.mp4", width=320, height=240)
+    assert video is not None and video_info(tmp_path / "ended.mp4").frames == len(ended) + 25

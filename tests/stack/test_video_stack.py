@@ -29,7 +29,8 @@ def test_up_writes_a_video_of_the_stack_episode(tmp_path: Path) -> None:
     result = json.loads(doc.read_text())
     info = video_info(video)
     steps = round(result["time"] / 0.04) + 1  # the States of t = 0 .. the goal's
-    assert info.fps == 25.0 and steps - 2 <= info.frames - 25 <= steps + 1, (info, steps)
+    # the frames stop at the goal's State, however long the stack stepped on after it
+    assert info.fps == 25.0 and steps - 2 <= info.frames - 25 <= steps, (info, steps)
     frames = read_frames(video)
     assert np.abs(frames[0].astype(int) - frames[info.frames - 26]).mean() > 0.5
     assert f"video: {video}" in proc.stdout
