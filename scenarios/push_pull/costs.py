@@ -17,7 +17,16 @@ the box costs nothing, holding it does:
 when pulling stops making progress, as with the robot wedged between the box
 and a corner goal, it makes pushing the cheaper alternative and the blend
 hands over; while pulling still moves the box it is far smaller than the
-progress it buys. The dynamic-obstacle term w exp(-|p_R - p_D,pred|) predicts the obstacle at
+progress it buys. C_room_pull = w h(m - room) is ours too: pulling moves the box
+by backing the robot away from it, and ``room`` is how far the robot's centre
+can still back away (along p_R - p_O, to the walls less its radius). A robot
+that pulls the box into a corner ends wedged there: box and walls close it in,
+and every way out first drives the box away from the goal, which no rollout of
+the horizon pays back (in process, 8 of 20 fast approaches along a corner's
+diagonal ended so with the controller at half its rate and 80 ms late). With
+less than ``room_pull_min`` m of room, pulling costs more than pushing and the
+blend hands over while the robot can still get round the box. The
+dynamic-obstacle term w exp(-|p_R - p_D,pred|) predicts the obstacle at
 constant velocity from the environment values ``dyn_pos`` and ``dyn_vel``.
 """
 
@@ -53,6 +62,8 @@ class CostWeights(BaseModel):
     act_pull_range: float = Field(default=0.5, gt=0)
     dyn_obs: float = Field(default=20.0, ge=0)
     suction: float = Field(default=15.0, ge=0)
+    room_pull: float = Field(default=20.0, ge=0, description="per metre of room lacking")
+    room_pull_min: float = Field(default=0.8, gt=0, description="room a pull needs, m")
     goal_yaw: float = 0.0
 
 
@@ -96,11 +107,33 @@ def suction_fraction(dist: Array, touch: float, reach: float) -> Array:
     return out
 
 
-def pull_cost(
-    traj: Trajectory, goal: Array, w: CostWeights, touch: float = 0.4, reach: float = 0.56
-) -> Array:
-    """C_pull = C_dist(R,O) + C_dist(O,G) + C_ori + C_align_pull + C_act_pull + C_suction.
+def _room_1d(p: Array, u: Array, lim: float) -> Array:
+    """How far (m) a coordinate ``p`` can go at rate ``u`` per metre before |p| > lim."""
+    step = np.maximum(np.abs(u), 1e-9)
+    out: Array = np.where(u > 0, lim - p, lim + p) / step
+    return out
 
+
+def room_behind(px: Array, py: Array, ux: Array, uy: Array, lim: float) -> Array:
+    """How far (m) the point (px, py) can go along the unit direction (ux, uy) before it
+    leaves the square |x|, |y| <= ``lim`` (0 if it is outside): same shape as ``px``."""
+    room = np.maximum(np.minimum(_room_1d(px, ux, lim), _room_1d(py, uy, lim)), 0.0)
+    out: Array = np.where((np.abs(px) > lim) | (np.abs(py) > lim), 0.0, room)
+    return out
+
+
+def pull_cost(
+    traj: Trajectory,
+    goal: Array,
+    w: CostWeights,
+    touch: float = 0.4,
+    reach: float = 0.56,
+    lim: float = 3.75,
+) -> Array:
+    """C_pull = C_dist(R,O) + C_dist(O,G) + C_ori + C_align_pull + C_act_pull + C_suction
+    + C_room_pull.
+
+    ``lim`` (m) bounds the robot's centre (the walls' inner faces less its radius).
     Returns (K, T) step costs.
     """
     base, cos_t = _common(traj, goal, w)
@@ -113,6 +146,9 @@ def pull_cost(
     act = w.act_pull * np.where(d < w.act_pull_range, np.maximum(toward, 0.0), 0.0)
     effort = w.suction * traj.ctrl[..., 2] * suction_fraction(d, touch, reach)
     out: Array = base + w.align_pull * np.maximum(-cos_t, 0.0) + act + effort
+    if w.room_pull:
+        room = room_behind(q[..., ROBOT.start], q[..., ROBOT.start + 1], -ox / d, -oy / d, lim)
+        out += w.room_pull * np.maximum(w.room_pull_min - room, 0.0)
     return out
 
 
@@ -133,19 +169,22 @@ def dyn_obstacle_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
 
 @dataclass(frozen=True)
 class SkillCost:
-    """The CostFn of push or pull towards ``goal`` (m), with its term breakdown."""
+    """The CostFn of push or pull towards ``goal`` (m), with its term breakdown; ``touch``
+    and ``reach`` are the suction's centre distances (m), ``lim`` bounds the robot's
+    centre (m, :func:`pull_cost`)."""
 
     kind: str
     goal: Array
     weights: CostWeights
     touch: float
     reach: float
+    lim: float
 
     def __call__(self, traj: Trajectory, env: EnvState) -> Array:
         if self.kind == "push":
             task = push_cost(traj, self.goal, self.weights)
         else:
-            task = pull_cost(traj, self.goal, self.weights, self.touch, self.reach)
+            task = pull_cost(traj, self.goal, self.weights, self.touch, self.reach, self.lim)
         out: Array = task + dyn_obstacle_cost(traj, env, self.weights)
         return out
 
@@ -173,6 +212,10 @@ class SkillCost:
             out["act_pull"] = w.act_pull * np.where(near, np.maximum(toward, 0.0), 0.0)
             fraction = suction_fraction(d_ro, self.touch, self.reach)
             out["suction"] = w.suction * traj.ctrl[..., 2] * fraction
+            if w.room_pull:
+                px, py = q[..., ROBOT.start], q[..., ROBOT.start + 1]
+                room = room_behind(px, py, rx / d_ro, ry / d_ro, self.lim)
+                out["room_pull"] = w.room_pull * np.maximum(w.room_pull_min - room, 0.0)
         out["dyn_obs"] = dyn_obstacle_cost(traj, env, w)
         return out
 
@@ -215,7 +258,14 @@ def build_skill(spec: CostSpec, weights: CostWeights, arena: ArenaConfig) -> Ski
     v = arena.speed_limit
     touch = arena.robot_radius + arena.box_half
     return Skill(
-        cost=SkillCost(spec.action, goal, weights, touch, arena.suction_reach),
+        cost=SkillCost(
+            spec.action,
+            goal,
+            weights,
+            touch,
+            arena.suction_reach,
+            arena.wall_inner - arena.robot_radius,
+        ),
         u_min=(-v, -v, suction),
         u_max=(v, v, suction),
     )

@@ -254,8 +254,8 @@ class PushPullScenario(ScenarioBase[PushPullConfig, Start]):
         return BoundSkills(alts, costs)
 
     def cost_terms(self, spec: CostSpec, traj: Trajectory, env: EnvState) -> dict[str, Array]:
-        """robot_box, box_goal, ori, align_push or align_pull, act_pull, suction and
-        dyn_obs (module docstring of :mod:`.costs`), each (K, T)."""
+        """robot_box, box_goal, ori, align_push or align_pull, act_pull, suction,
+        room_pull and dyn_obs (module docstring of :mod:`.costs`), each (K, T)."""
         return build_skill(spec, self.cfg.weights, self.cfg.arena).cost.terms(traj, env)
 
     # -- observer and planner -------------------------------------------------------

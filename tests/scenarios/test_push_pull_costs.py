@@ -10,6 +10,7 @@ from m3p2i_aip.scenarios.push_pull.costs import (
     dyn_obstacle_cost,
     pull_cost,
     push_cost,
+    room_behind,
 )
 from m3p2i_aip.scenarios.push_pull.geometry import phi_axes, phi_planar, quat_to_mat, yaw_mat
 from m3p2i_aip.scenarios.push_pull.observer import GoalObserverConfig, goal_errors, observe_goal
@@ -29,7 +30,7 @@ def traj(robot, box, yaw=0.0, ctrl=(0.0, 0.0, 0.0)):
     )
 
 
-W = CostWeights(ori=0.0, suction=0.0)
+W = CostWeights(ori=0.0, suction=0.0, room_pull=0.0)
 
 
 def test_push_prefers_robot_behind_box():
@@ -65,6 +66,40 @@ def test_suction_effort_and_orientation_terms():
     out = pull_cost(traj((0.7, 0.0), (0.0, 0.0), ctrl=(1, 0, 1)), GOAL, w)
     out0 = pull_cost(traj((0.7, 0.0), (0.0, 0.0), ctrl=(1, 0, 0)), GOAL, w)
     assert out[0, 0] == pytest.approx(out0[0, 0])
+
+
+def test_room_behind_the_robot_to_the_walls():
+    p = np.array([0.0, -3.0, -3.0, 4.0])
+    q = np.array([0.0, -3.0, 0.0, 0.0])
+    s = np.sqrt(0.5)
+    ux, uy = np.array([1.0, -s, 0.0, -1.0]), np.array([0.0, -s, -1.0, 0.0])
+    room = room_behind(p, q, ux, uy, 3.75)
+    # along +x from the centre; along the diagonal into a corner; along -y; outside
+    assert room == pytest.approx([3.75, 0.75 / s, 3.75, 0.0])
+
+
+def test_pull_into_a_corner_costs_the_room_it_lacks():
+    w = CostWeights(ori=0.0, suction=0.0, room_pull=20.0, room_pull_min=0.8)
+    goal = np.array([-3.75, -3.75])
+    s = np.sqrt(0.5)
+
+    def diagonal(robot_at):  # the robot robot_at m from the corner, the box 0.4 m farther
+        r = -3.75 + robot_at * s
+        b = -3.75 + (robot_at + 0.4) * s
+        return traj((r, r), (b, b), ctrl=(-1.0, -1.0, 1.0))
+
+    open_ = pull_cost(diagonal(2.0), goal, w)[0, 0]
+    near = pull_cost(diagonal(0.3), goal, w)[0, 0]
+    # far from the walls the room costs nothing; 0.3 m from the corner it lacks 0.5 m
+    assert open_ == pytest.approx(pull_cost(diagonal(2.0), goal, W)[0, 0])
+    assert near - pull_cost(diagonal(0.3), goal, W)[0, 0] == pytest.approx(20.0 * 0.5)
+    # pushing there pays no room (push needs none behind the robot)
+    assert push_cost(diagonal(0.3), goal, w)[0, 0] == pytest.approx(
+        push_cost(diagonal(0.3), goal, W)[0, 0]
+    )
+    skill = build_skill(CostSpec("pull", {"goal": [-3.75, -3.75]}), w, ArenaConfig())
+    terms = skill.cost.terms(diagonal(0.3), EnvState(0.0, {}))
+    assert terms["room_pull"][0, 0] == pytest.approx(10.0)
 
 
 def test_phi_metric():
