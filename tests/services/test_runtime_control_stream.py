@@ -33,7 +33,8 @@ def _client(endpoint: str, sid: str) -> Bus:
     )
 
 
-def _lost_under_jam(control: bool) -> int:
+def _lost_under_jam(control: bool) -> tuple[int, int]:
+    """(States lost, junk payloads the subscriber refused) of one jammed run."""
     endpoint = free_loopback_endpoint()
     with Router.on(endpoint):
         pub, jam, sub = (_client(endpoint, s) for s in ("pub", "jam", "sub"))
@@ -67,12 +68,19 @@ def _lost_under_jam(control: bool) -> int:
 
             while (len(set(got) - {WARM}) < N or not rejected()) and time.monotonic() < deadline:
                 time.sleep(0.1)
-            assert rejected() >= 1, "the junk reached the subscriber"
-            return N - len(set(got) - {WARM})
+            return N - len(set(got) - {WARM}), rejected()
         finally:
             for bus in (pub, jam, sub):
                 bus.close()
 
 
 def test_the_control_stream_is_not_dropped_by_a_jam() -> None:
-    assert _lost_under_jam(control=True) == 0
+    # the jam's own puts go at the default priority: on a loaded host Zenoh may drop all
+    # eight before they reach the subscriber, and then nothing was jammed; such a run
+    # is made again (at most three runs), and one whose jam arrived must lose nothing
+    for _ in range(3):
+        lost, jam_arrived = _lost_under_jam(control=True)
+        if jam_arrived:
+            break
+    assert jam_arrived >= 1, "in three runs no junk payload reached the subscriber"
+    assert lost == 0

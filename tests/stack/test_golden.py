@@ -1,5 +1,6 @@
-"""The golden episodes (tests/golden/episodes.json, recorded before the scenario redesign)
-are the same now: in-process bit for bit, over the stack in lock-step.
+"""The golden episodes (tests/golden/episodes.json, recorded before the scenario redesign;
+push-pull's recorded again with its pull room term) are the same now: in-process bit for
+bit, over the stack in lock-step.
 
 Two in-process ones in the default run; all 22 (``python tests/golden/record.py
 --check``) as a slow test. A lock-step stack on a heavily loaded host can differ when a
