@@ -21,7 +21,6 @@ from __future__ import annotations
 import bisect
 import logging
 import threading
-from collections.abc import Callable
 from pathlib import Path
 
 from ...core.scenario import Scenario
@@ -113,13 +112,13 @@ class StackFrames:
         with self._lock:
             states = {e: list(s) for e, s in self._states.items()}
             ctrl = {e: dict(c) for e, c in self._controller.items()}
-            ends = {e: t for e, (t, _) in self._ends.items()}
+            ends = dict(self._ends)
         out: list[tuple[int, list[Frame]]] = []
         for episode in sorted(states):
             by_time = ctrl.get(episode, {})
             times = sorted(by_time)
             frames: list[Frame] = []
-            last = ends.get(episode, float("inf")) + 1e-9
+            last = ends.get(episode, (float("inf"), ""))[0] + 1e-9
             for st in states[episode]:
                 if st.sim_time > last:
                     break
@@ -146,23 +145,21 @@ def render_episodes(
     *,
     width: int = 640,
     height: int = 480,
-    ends: Callable[[int], str] | None = None,
 ) -> EpisodeVideo | None:
     """Render every episode ``frames`` holds into one MP4 at ``path`` (each ends held for
-    a second, with ``ends(episode)`` written on it, by default the note given to
-    :meth:`StackFrames.end`); None if no State came."""
+    a second, with the note given to :meth:`StackFrames.end` written on it); None if no
+    State came."""
     episodes = [(e, f) for e, f in frames.episodes() if f]
     if not episodes:
         log.warning("no State of %s came: no video written", frames.scenario.name)
         return None
     video = EpisodeVideo(frames.scenario, path, width=width, height=height,
                          fps=1.0 / frames.period)  # fmt: skip
-    note = ends or frames.note
     try:
         for episode, fs in episodes:
             for f in fs:
                 video.add(f)
-            end = note(episode)
+            end = frames.note(episode)
             video.finish(note=f"episode {episode}: {end}" if end else "")
     finally:
         video.close()
