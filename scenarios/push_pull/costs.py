@@ -122,6 +122,14 @@ def room_behind(px: Array, py: Array, ux: Array, uy: Array, lim: float) -> Array
     return out
 
 
+def room_pull_cost(q: Array, rx: Array, ry: Array, d: Array, w: CostWeights, lim: float) -> Array:
+    """C_room_pull = w h(room_pull_min - room), the room behind the robot along
+    (rx, ry) / d = p_R - p_O over its length, the robot's centre bounded by ``lim``: (K, T)."""
+    room = room_behind(q[..., ROBOT.start], q[..., ROBOT.start + 1], rx / d, ry / d, lim)
+    out: Array = w.room_pull * np.maximum(w.room_pull_min - room, 0.0)
+    return out
+
+
 def pull_cost(
     traj: Trajectory,
     goal: Array,
@@ -147,8 +155,7 @@ def pull_cost(
     effort = w.suction * traj.ctrl[..., 2] * suction_fraction(d, touch, reach)
     out: Array = base + w.align_pull * np.maximum(-cos_t, 0.0) + act + effort
     if w.room_pull:
-        room = room_behind(q[..., ROBOT.start], q[..., ROBOT.start + 1], -ox / d, -oy / d, lim)
-        out += w.room_pull * np.maximum(w.room_pull_min - room, 0.0)
+        out += room_pull_cost(q, -ox, -oy, d, w, lim)
     return out
 
 
@@ -213,9 +220,7 @@ class SkillCost:
             fraction = suction_fraction(d_ro, self.touch, self.reach)
             out["suction"] = w.suction * traj.ctrl[..., 2] * fraction
             if w.room_pull:
-                px, py = q[..., ROBOT.start], q[..., ROBOT.start + 1]
-                room = room_behind(px, py, rx / d_ro, ry / d_ro, self.lim)
-                out["room_pull"] = w.room_pull * np.maximum(w.room_pull_min - room, 0.0)
+                out["room_pull"] = room_pull_cost(q, rx, ry, d_ro, w, self.lim)
         out["dyn_obs"] = dyn_obstacle_cost(traj, env, w)
         return out
 
