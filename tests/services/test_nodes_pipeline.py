@@ -231,7 +231,8 @@ def test_disturbance_node_injects_and_runs_its_script(rig: Rig, tmp_path: Path) 
     assert rig.test.get_one(KEYS.bridge_disturbance, move, Ack).ok
     assert wait_for(lambda: any(d.kind == "steal" for d in sent), timeout=10.0)
     assert wait_for(lambda: rig.observations[-1].values == {"goal": 1}, timeout=10.0)
-    assert np.linalg.norm(rig.states[-1].qpos[2:4] - GOAL[:2]) > 1.0
+    # the observer's Observation and the test's State subscription are separate streams
+    assert wait_for(lambda: np.linalg.norm(rig.states[-1].qpos[2:4] - GOAL[:2]) > 1.0)
 
     # scripted by time: sim time advances with commands, the box jumps to a random free place
     rig.hold_controller()
