@@ -543,7 +543,7 @@ def test_reactive_hand_over_the_memory_bus(stack: Stack, scenario: PickPlaceScen
     assert reply.ok
     assert wait_for(
         lambda: (
-            stack.bridge_node.disturbances >= 3
+            (stack.bridge_node.disturbances >= 3 and len(stack.sent) >= 3)  # sent may trail
             or (bool(stack.states) and stack.states[-1].sim_time > 16.0)
         ),
         timeout=150.0,
