@@ -12,7 +12,14 @@ A row per case: ``runs``, ``successes``, ``time_mean`` (sim s of the successful
 runs), ``hz_p50`` / ``hz_p10`` (1 / the median and the 90th percentile of the
 intervals between the controller's commands within each run: the rate it holds
 half and 90 % of the time), ``inprocess_hz_p50`` (the median of the in-process
-runs' rates) and the ratios to it, ``latency_p50_ms`` / ``latency_p99_ms`` (the
+runs' rates), ``paced_hz`` (1 / the scenario's control period: in realtime the
+controller starts an iteration at most once a period, since every iteration
+shifts its plan by one step, so it never runs faster than this, while lock-step
+runs as fast as the host allows), ``reference_hz`` (the lesser of the two: the
+rate the in-process controller would hold if it were paced like the realtime one)
+and the ratios ``hz_p50_ratio`` / ``hz_p10_ratio`` to it (the targets), with
+``inprocess_ratio_p50`` (``hz_p50`` over the unpaced in-process rate, for
+reference), ``latency_p50_ms`` / ``latency_p99_ms`` (the
 bridge's command latency, from the States' ``command_latency``), ``phases_ms``
 (the controller's iteration time by phase, the median of ``controller/state``
 samples) and the host's physical limit (``bench speed``'s, ms per iteration).
@@ -124,6 +131,7 @@ def run_realtime(
     parsed = [parse_case(scenario, c) for c in (cases or (scenario.default_case,))]
     if remote_bridge and (why := netns_unavailable()) is not None:
         raise FieldError("remote-bridge", why)
+    paced = 1.0 / float(scenario.cfg.control_period)  # the realtime controller's ceiling
     total = len(parsed) * runs * 2
     progress = Progress(total, f"bench realtime {scenario.name}", every=0.0)
     inprocess: dict[int, list[float]] = {}
@@ -170,7 +178,8 @@ def run_realtime(
                 )
             hz50, hz10 = _rates(intervals)
             ok_times = [r["time"] for r in results if r["success"]]
-            ref = float(np.median(inprocess[i])) if inprocess[i] else 0.0
+            unpaced = float(np.median(inprocess[i])) if inprocess[i] else 0.0
+            ref = min(unpaced, paced)
             rows.append({
                 "case": label,
                 "runs": runs,
@@ -178,9 +187,12 @@ def run_realtime(
                 "time_mean": round(float(np.mean(ok_times)), 3) if ok_times else None,
                 "hz_p50": hz50,
                 "hz_p10": hz10,
-                "inprocess_hz_p50": round(ref, 2),
+                "inprocess_hz_p50": round(unpaced, 2),
+                "paced_hz": round(paced, 2),
+                "reference_hz": round(ref, 2),
                 "hz_p50_ratio": round(hz50 / ref, 3) if ref else None,
                 "hz_p10_ratio": round(hz10 / ref, 3) if ref else None,
+                "inprocess_ratio_p50": round(hz50 / unpaced, 3) if unpaced else None,
                 "latency_p50_ms": round(float(np.percentile(latencies, 50)), 1)
                 if latencies else None,
                 "latency_p99_ms": round(float(np.percentile(latencies, 99)), 1)

@@ -29,5 +29,10 @@ def test_one_realtime_run_against_the_same_in_process() -> None:
     (row,) = doc["rows"]
     assert row["successes"] == 1, row
     assert row["hz_p50"] > 0 and row["inprocess_hz_p50"] > 0
+    # paced at the control period: the reference is the lesser of the two rates
+    assert row["paced_hz"] == pytest.approx(25.0)
+    assert row["reference_hz"] == min(row["paced_hz"], row["inprocess_hz_p50"])
+    assert row["hz_p50"] <= row["paced_hz"] * 1.05, row  # never faster than the period
+    assert row["hz_p50_ratio"] == pytest.approx(row["hz_p50"] / row["reference_hz"], abs=2e-3)
     assert row["latency_p50_ms"] is not None
     assert {"rollout", "iteration"} <= set(row["phases_ms"])
