@@ -221,8 +221,14 @@ def test_the_blend_keeps_its_own_band_not_n_times_it():
 @given(seed=st.integers(0, 2**32 - 1), scale=st.floats(1e-2, 1e3), n=st.integers(1, 4))
 @settings(max_examples=25)
 def test_blend_eta_in_band_and_a_constant_cost_changes_nothing(seed, scale, n):
-    """For random costs the blend's eta ends in its band; adding a constant to every step
-    cost of every sample leaves the plan, the means and the betas as they were."""
+    """For random costs the blend's eta ends in its band wherever a beta within the limits
+    reaches it; adding a constant to every step cost of every sample leaves the plan, the
+    means and the betas as they were, up to the rounding of the shifted totals.
+
+    Two things bound the properties, both found by examples: with more than eta_u
+    samples tied at the least cost, eta is at least their count for every beta (the band
+    is out of reach); and the shift's rounding, one ulp of the shifted totals, is divided
+    by beta in the weights, so the plan may move by ulp / beta times the controls."""
     cfg = config(samples_per_alternative=40, eta_bounds=(3.0, 10.0))
     alts = [Alternative(str(i)) for i in range(n)]
     rng = np.random.default_rng(seed)
@@ -232,10 +238,18 @@ def test_blend_eta_in_band_and_a_constant_cost_changes_nothing(seed, scale, n):
     costs = np.round(scale * rng.uniform(0.0, 1.0, (40 * n, T)) * 64) / 64
     ra = a.update(controls, groups, costs)
     rb = b.update(controls, groups, costs + 1024.0)
-    assert 3.0 <= ra.report.eta <= 10.0
-    np.testing.assert_allclose(rb.plan, ra.plan, rtol=1e-9, atol=1e-12)
+    total = costs @ a.discount
+    floor = float(np.exp(-(total - total.min()) / cfg.beta_limits[0]).sum())
+    if floor <= 10.0:
+        assert 3.0 <= ra.report.eta <= 10.0
+    else:  # the band is out of reach: beta goes to its lower limit
+        assert ra.report.eta == pytest.approx(floor) and a.beta_blend == cfg.beta_limits[0]
+    ulps = 4 * np.spacing((costs + 1024.0).sum(axis=1).max())
+    betas = [a.beta_blend, *a.betas.values()]
+    atol = ulps / min(betas) * np.abs(controls).max() + 1e-15
+    np.testing.assert_allclose(rb.plan, ra.plan, rtol=0, atol=atol)
     for k in a.means:
-        np.testing.assert_allclose(b.means[k], a.means[k], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(b.means[k], a.means[k], rtol=0, atol=atol)
         assert b.betas[k] == pytest.approx(a.betas[k], rel=1e-9)
     assert b.beta_blend == pytest.approx(a.beta_blend, rel=1e-9)
 
