@@ -41,7 +41,8 @@ ENV PATH=/opt/venv/bin:$PATH \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MUJOCO_GL=osmesa \
-    PYOPENGL_PLATFORM=osmesa
+    PYOPENGL_PLATFORM=osmesa \
+    NUMBA_CACHE_DIR=/opt/numba-cache
 
 RUN groupadd --system --gid 10001 m3p2i \
     && useradd --system --uid 10001 --gid m3p2i --create-home --home-dir /home/m3p2i m3p2i
@@ -51,7 +52,9 @@ RUN groupadd --system --gid 10001 m3p2i \
 # machine (index, certificate bundle, constraints) comes as secrets: files under
 # /run/secrets for this step only, neither in a layer nor in the history. Without
 # them (a machine with plain access to PyPI) PIP_CONFIG_FILE names no file and
-# pip uses its defaults.
+# pip uses its defaults. The numba-compiled numerics (core/numerics.py) are compiled
+# into NUMBA_CACHE_DIR here, so that no service compiles them at its start; the
+# service user owns the cache (numba compiles into it again on another CPU model).
 RUN --mount=type=bind,source=.,target=/src,rw \
     --mount=type=secret,id=pip_conf \
     --mount=type=secret,id=pip_cert \
@@ -61,7 +64,10 @@ RUN --mount=type=bind,source=.,target=/src,rw \
     && cp /src/deploy/zenoh/*.json5 /etc/m3p2i/zenoh/ \
     && install -m 0755 /src/deploy/zenohd /usr/local/bin/zenohd \
     && find /opt/venv -name __pycache__ -prune -exec rm -rf {} + \
-    && m3p2i serve router --help >/dev/null
+    && m3p2i serve router --help >/dev/null \
+    && mkdir -p "$NUMBA_CACHE_DIR" \
+    && python3 -c 'import m3p2i_aip.core.numerics' \
+    && chown -R 10001:10001 "$NUMBA_CACHE_DIR"
 
 # Default Zenoh settings; docker-compose and --env-file override them.
 ENV M3P2I_MODE=client \

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from ..core.numerics import norm
 from ..core.scenario import FieldError
 from ..core.types import Array
 
@@ -23,7 +24,7 @@ def unit_quat(quat: Array, field: str) -> tuple[Array, float]:
     ``field`` unless it is finite and of unit norm within :data:`QUAT_NORM_TOLERANCE`."""
     q = np.asarray(quat, dtype=np.float64)
     with np.errstate(over="ignore"):  # a huge one overflows to inf: not of unit norm
-        n = float(np.linalg.norm(q)) if q.shape == (4,) and np.isfinite(q).all() else float("nan")
+        n = float(norm(q)) if q.shape == (4,) and np.isfinite(q).all() else float("nan")
     if not abs(n - 1.0) <= QUAT_NORM_TOLERANCE:
         raise FieldError(field, f"quaternion must be 4 finite numbers of unit norm, |q| = {n:.6g}")
     return q, n

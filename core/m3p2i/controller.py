@@ -25,6 +25,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from ..numerics import dot, weighted_rows
 from .config import ControllerConfig
 from .sampler import HaltonSplineSampler
 from .temperature import WeightResult, importance_weights
@@ -122,13 +123,6 @@ class StepResult:
     plan: Array
     report: IterationReport
     extra: dict[str, float] = field(default_factory=dict)
-
-
-def _weighted_sum(weights: Array, controls: Array) -> Array:
-    """sum_k w_k V_k: weights (K,), controls (K, T, nu) -> (T, nu) (one matrix product)."""
-    k, t, nu = controls.shape
-    out: Array = (weights @ controls.reshape(k, t * nu)).reshape(t, nu)
-    return out
 
 
 def _shift(seq: Array) -> Array:
@@ -229,18 +223,18 @@ class M3P2I:
         """
         t0 = time.perf_counter()
         step_costs = np.where(np.isfinite(step_costs), step_costs, np.inf)
-        total = step_costs @ self.discount
+        total = dot(step_costs, self.discount)
         reports: list[AlternativeReport] = []
         for g in groups:
             res = self._weights(total[g.start : g.stop], self.betas[g.key])
             self.betas[g.key] = res.beta
             if res.finite:
-                self.means[g.key] = _weighted_sum(res.weights, controls[g.start : g.stop])
+                self.means[g.key] = weighted_rows(res.weights, controls[g.start : g.stop])
             reports.append(AlternativeReport(g.key, 0.0, res.rho, res.eta, res.beta))
         blend = self._weights(total, self.beta_blend)
         self.beta_blend = blend.beta
         if blend.finite:
-            target = _weighted_sum(blend.weights, controls)
+            target = weighted_rows(blend.weights, controls)
             a = self.cfg.alpha_u
             self.u = (1.0 - a) * self.u + a * target
             for rep, g in zip(reports, groups, strict=True):

@@ -5,7 +5,7 @@ error function (``ndtri(u) = sqrt(2) erfinv(2 u - 1)``), scaled by sigma,
 placed on spline knots every ``knot_every`` steps and interpolated over the
 horizon by a B-spline. The spline is linear in its knot values, so its basis
 is precomputed once as a (T, n_knots) matrix and every draw is a matrix
-product.
+product (summed in a fixed order: ``core/numerics.py``).
 
 The Halton points are scrambled by random digit permutations (A. B. Owen, "A
 randomized Halton algorithm in R", 2017: the scheme of
@@ -23,6 +23,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from ..numerics import solve_exact, spline_product
 from .config import SamplerConfig
 
 Array = npt.NDArray[np.float64]
@@ -33,16 +34,19 @@ def spline_basis(horizon: int, knot_every: int, degree: int) -> Array:
     """Interpolating B-spline basis: (T, n_knots), row t gives the weights of the knots.
 
     Knots sit at steps 0, knot_every, 2 knot_every, ... up to the first one at or
-    past T - 1; at least degree + 1 knots are used.
+    past T - 1; at least degree + 1 knots are used. The spline is scipy's
+    ``make_interp_spline``'s (its knot vector); its basis, the B-splines at the steps
+    times the inverse of their collocation matrix at the knots, is solved exactly
+    (``solve_exact``) instead of by LAPACK, whose kernels differ between hosts.
     """
-    from scipy.interpolate import make_interp_spline  # here: scipy takes ~0.5 s to import
+    from scipy.interpolate import BSpline, make_interp_spline  # ~0.5 s to import
 
     n_knots = max(int(np.ceil((horizon - 1) / knot_every)) + 1, degree + 1)
     knot_t = np.arange(n_knots, dtype=np.float64) * knot_every
-    eye = np.eye(n_knots)
-    spline = make_interp_spline(knot_t, eye, k=degree, axis=0)
-    basis: Array = np.asarray(spline(np.arange(horizon, dtype=np.float64)), dtype=np.float64)
-    return basis
+    t = make_interp_spline(knot_t, np.eye(n_knots), k=degree, axis=0).t
+    colloc = BSpline.design_matrix(knot_t, t, degree).toarray()  # (n_knots, n_knots)
+    steps = BSpline.design_matrix(np.arange(horizon, dtype=np.float64), t, degree).toarray()
+    return solve_exact(colloc.T, steps.T).T
 
 
 def first_primes(n: int) -> list[int]:
@@ -145,8 +149,7 @@ class HaltonSplineSampler:
         u = self._halton.random(k)
         np.clip(u, 1e-9, 1.0 - 1e-9, out=u)
         knots = _ndtri(u).reshape(k, self.n_knots, self.nu) * self.sigma
-        out: Array = np.matmul(self.basis, knots)
-        return out
+        return spline_product(self.basis, knots)
 
 
 def _ndtri(u: Array) -> Array:

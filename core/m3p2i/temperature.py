@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..numerics import exp
+
 Array = npt.NDArray[np.float64]
 
 
@@ -52,7 +54,7 @@ def importance_weights(
     b_lo, b_hi = beta_limits
     steps = 0
     while True:
-        expo = np.exp(-shifted / beta)
+        expo = exp(-shifted / beta)
         eta = float(expo.sum())
         if lo <= eta <= hi or steps >= max_steps:
             break

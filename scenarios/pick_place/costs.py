@@ -78,6 +78,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ...core.numerics import dot, exp, norm
 from ...core.types import Array, CostSpec, EnvState, Trajectory
 from ..rotations import quat_y_axis, row_norm
 from .arm import JOINT_LIMITS
@@ -269,7 +270,7 @@ def reach_cost(
     dist = row_norm(offset)
     cube_axes = quat_to_mat(traj.s(SENSOR_CUBE_A_QUAT))
     cos = abs_cosine(traj.s(SENSOR_EE_ZAXIS), cube_axes[..., :, 2])
-    slow = ee_speed(traj) * np.exp(-dist / w.reach_slow_scale)
+    slow = ee_speed(traj) * exp(-dist / w.reach_slow_scale)
     face = w.face * finger_face_misalignment(traj, cube_axes) if w.face > 0 else 0.0
     cost = w.tilt * np.abs(cos - psi) + face + w.reach_slow * slow
     if side is None:
@@ -305,7 +306,7 @@ def side_approach(
     wrist turn onto the line, where it fades.
     """
     back = -side.approach
-    along = offset @ back
+    along = dot(offset, back)
     off_line = row_norm(offset - along[..., None] * back)
     f = np.clip((off_line - w.side_gate_dead) / w.side_gate_near, 0, 1)
     via_pre = row_norm(offset - side.standoff * back) + side.standoff
@@ -366,7 +367,7 @@ def obstacle_cost(
     rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
     pts = clearance_points(elbow, wrist, flange, ee, rot, w.hand_back, w.hand_half_width)
     c = clearance(pts, np.asarray(POINT_RADII), obstacles)
-    return np.asarray(w.obstacle * np.exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
+    return np.asarray(w.obstacle * exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
 
 
 def _obstacles_out_of_range(arm: ArmPoints, w: CostWeights, obstacles: tuple[Box, ...]) -> bool:
@@ -506,7 +507,7 @@ def stick_gap(
     """
     a_, b_ = a[None, :, None, :], b[None, :, None, :]
     dist3 = segment_segment_distance(starts, ends, a_, b_)
-    speed = float(np.linalg.norm(vel))
+    speed = float(norm(vel))
     if shadow <= 0 or speed < 1e-9:
         return dist3, np.ones_like(dist3)
     u = vel / speed
@@ -520,7 +521,7 @@ def stick_gap(
     gap_flat = row_norm(flat(near) - flat(a_ + t[..., None] * (b_ - a_)))
     in_shadow = ahead > 0
     gap = np.where(in_shadow, gap_flat, dist3)
-    weight = np.where(in_shadow, np.exp(-np.maximum(ahead, 0.0) / (speed * shadow)), 1.0)
+    weight = np.where(in_shadow, exp(-np.maximum(ahead, 0.0) / (speed * shadow)), 1.0)
     return np.asarray(gap), np.asarray(weight)
 
 
@@ -569,9 +570,9 @@ def collision_cost(
     if stick is not None and w.stick > 0:
         centre, vel = stick
         axis = np.asarray(w.stick_axis, float)
-        axis = axis / max(float(np.linalg.norm(axis)), 1e-9) * w.stick_half_length
+        axis = axis / max(float(norm(axis)), 1e-9) * w.stick_half_length
         a, b = centre - axis, centre + axis
-        moving = w.stick_shadow > 0 and float(np.linalg.norm(vel)) > 1e-9
+        moving = w.stick_shadow > 0 and float(norm(vel)) > 1e-9
         far = False  # a moving stick is always charged (its shadow reaches ahead)
         if not moving:
             arm = ArmPoints.of(traj)
@@ -580,11 +581,9 @@ def collision_cost(
             starts, ends, radii = robot_capsules(traj, w)
             gap, weight = stick_gap(starts, ends, a, b, vel, w.stick_shadow)
             clear = np.maximum(gap - radii - w.stick_radius, 0.0)
-            cost += w.stick * (weight * np.exp(-clear / w.stick_scale)).sum(axis=-1)
+            cost += w.stick * (weight * exp(-clear / w.stick_scale)).sum(axis=-1)
     if w.table > 0:
-        left, right = (
-            np.exp(-np.maximum(p[..., 2] - w.table_top, 0.0) / w.table_scale) for p in tips
-        )
+        left, right = (exp(-np.maximum(p[..., 2] - w.table_top, 0.0) / w.table_scale) for p in tips)
         cost += w.table * (left + right)
     if obstacles and w.obstacle > 0:
         cost += obstacle_cost(traj, w, obstacles, arm)

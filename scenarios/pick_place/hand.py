@@ -44,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
+from ...core.numerics import norm
 from ...schemas.messages import Disturbance, DisturbanceKind, Observation, State
 from ..rotations import yaw_quat
 from .observer import OBSERVATION_KEYS
@@ -136,10 +137,7 @@ class CubeHand:
             lo, hi = self._keep_out
             if np.all(p > lo) and np.all(p < hi):
                 continue
-            if (
-                np.linalg.norm(p - avoid[:2]) >= c.min_separation
-                and np.linalg.norm(p - old[:2]) >= c.min_move
-            ):
+            if norm(p - avoid[:2]) >= c.min_separation and norm(p - old[:2]) >= c.min_move:
                 return x, y
         raise RuntimeError("no free place on the table for a disturbance")
 
@@ -158,7 +156,7 @@ class CubeHand:
             self._a_rest_z = float(a[2])
         move: CubeMove | None = None
         if self.stage == 0 and obs["hold"] == 1:
-            if float(np.linalg.norm(np.asarray(ee_pos, float) - a)) < self.cfg.reach_trigger:
+            if float(norm(np.asarray(ee_pos, float) - a)) < self.cfg.reach_trigger:
                 xy = self._draw(b, a)
                 move = CubeMove("move_a_reaching", CUBE_A, xy, self.table_z, self._yaw())
         elif self.stage == 1 and obs["hold"] == 0:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ...core.numerics import dot, norm
 from ...core.types import Array
 from .arm import ARM_JOINTS, EE_SITE
 
@@ -71,7 +72,6 @@ class ArmIK:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._eye6 = np.eye(6)
-        self._eye_q = np.eye(len(joints))
 
     def forward(self, q: Array) -> tuple[Array, Array]:
         """The grasp point (3,) and site rotation matrix (3, 3) at joints ``q`` (7,)."""
@@ -96,33 +96,41 @@ class ArmIK:
         """Joints putting the grasp point at ``pos`` (3,) with site z along ``z_axis`` (3,)
         and site y along ``closing`` (3,), starting from ``seed`` (7,); stops once the
         position error (m) and the axes' error (rad) are below ``tol``."""
-        z_des = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
-        y_des = np.asarray(closing, float) / np.linalg.norm(closing)
+        z_des = np.asarray(z_axis, float) / norm(z_axis)
+        y_des = np.asarray(closing, float) / norm(closing)
         seed = np.clip(np.asarray(seed, float), self.lo, self.hi)
         q = seed.copy()
-        eye, eye_q = self._eye6, self._eye_q
+        eye = self._eye6
         zd, yd = z_des.tolist(), y_des.tolist()
         pos = np.asarray(pos, float)
         err = np.empty(6)
         jac = np.empty((6, len(q)))
+        jjt = np.empty((6, 6))
+        y = np.empty(6)
         for _ in range(iterations):
             p, rot = self.forward(q)
             err[:3] = pos - p
             err[3:] = _cross(rot[:, 2].tolist(), zd)
             err[3:] += _cross(rot[:, 1].tolist(), yd)
-            if np.linalg.norm(err[:3]) < tol and np.linalg.norm(err[3:]) < tol:
+            if norm(err[:3]) < tol and norm(err[3:]) < tol:
                 break
             mujoco.mj_comPos(self.model, self.data)  # cdof, which the Jacobian needs
             mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self._site)
             jac[:3] = self._jacp[:, self._dadr]
             jac[3:] = self._jacr[:, self._dadr]
-            jjt = jac @ jac.T + damping**2 * eye
-            pinv = jac.T @ np.linalg.solve(jjt, eye)
-            dq = pinv @ err + (eye_q - pinv @ jac) @ (null_gain * (seed - q))
+            # dq = J+ err + (I - J+ J) pull with J+ = J^T (J J^T + d^2 I)^-1, as
+            # pull + J^T (J J^T + d^2 I)^-1 (err - J pull): one solve, by MuJoCo's
+            # Cholesky and fixed-order sums (LAPACK's kernels differ between hosts)
+            pull = null_gain * (seed - q)
+            np.copyto(jjt, dot(jac[:, None], jac[None]))
+            jjt += damping**2 * eye
+            mujoco.mju_cholFactor(jjt, 0.0)
+            mujoco.mju_cholSolve(y, jjt, err - dot(jac, pull))
+            dq = pull + dot(jac.T, y)
             step = float(np.abs(dq).max())
             if step > 0.3:
                 dq *= 0.3 / step
             q = np.clip(q + dq, self.lo, self.hi)
         p, rot = self.forward(q)
-        axis_err = max(1.0 - float(rot[:, 2] @ z_des), 1.0 - float(rot[:, 1] @ y_des))
-        return IkResult(q, float(np.linalg.norm(pos - p)), axis_err)
+        axis_err = max(1.0 - float(dot(rot[:, 2], z_des)), 1.0 - float(dot(rot[:, 1], y_des)))
+        return IkResult(q, float(norm(pos - p)), axis_err)

@@ -38,6 +38,7 @@ from collections.abc import Mapping
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ...core.numerics import norm
 from ...core.scenario import StateObservationError
 from ...core.types import Array, SensorLayout
 from ...schemas.messages import State
@@ -115,7 +116,7 @@ def finger_gap(left: Array, right: Array) -> Array:
 def observe_reach(ee_pos: Array, cube_pos: Array, cfg: ObserverConfig | None = None) -> int:
     """0 if the grasp point is within ``reach_threshold`` of the cube centre, else 1."""
     cfg = cfg or ObserverConfig()
-    return 0 if float(np.linalg.norm(ee_pos - cube_pos)) < cfg.reach_threshold else 1
+    return 0 if float(norm(ee_pos - cube_pos)) < cfg.reach_threshold else 1
 
 
 def observe_hold(
@@ -137,7 +138,7 @@ def observe_hold(
     gap = float(finger_gap(left, right))
     ok = cfg.cube_edge - cfg.hold_delta < gap < cfg.cube_edge + cfg.hold_open_margin
     if ok and cfg.hold_cube_distance is not None and ee_pos is not None and cube_pos is not None:
-        d = float(np.linalg.norm(np.asarray(ee_pos, float) - np.asarray(cube_pos, float)))
+        d = float(norm(np.asarray(ee_pos, float) - np.asarray(cube_pos, float)))
         ok = d < cfg.hold_cube_distance
     return 0 if ok else 1
 
@@ -152,7 +153,7 @@ def _at(
     ori_threshold: float,
 ) -> bool:
     target = np.asarray(cube_b_pos, float) + np.array([0.0, 0.0, height])
-    dist = float(np.linalg.norm(np.asarray(cube_a_pos, float) - target))
+    dist = float(norm(np.asarray(cube_a_pos, float) - target))
     ori = float(symmetric_orientation_error(cube_a_quat, cube_b_quat))
     return dist < dist_threshold and ori < ori_threshold
 
@@ -180,7 +181,7 @@ def observe_preplace(
     b = np.asarray(cube_b_pos, float)
     if ok and a[2] - b[2] < cfg.cube_edge + cfg.rest_margin:
         place = b + np.array([0.0, 0.0, cfg.cube_edge])
-        ok = float(np.linalg.norm(a - place)) < cfg.placed_dist_threshold
+        ok = float(norm(a - place)) < cfg.placed_dist_threshold
     return 0 if ok else 1
 
 
@@ -263,7 +264,7 @@ class PickPlaceStateObserver:
                 )
             if not np.isfinite(value).all():
                 raise StateObservationError(f"extras[{name!r}] must be finite")
-            if name in _QUATS and not float(np.linalg.norm(value)) > 1e-9:
+            if name in _QUATS and not float(norm(value)) > 1e-9:
                 raise StateObservationError(f"extras[{name!r}] is a zero quaternion")
             sensors[name] = value
         return observe(sensors, self.thresholds)

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ...core.numerics import dot
 from ...core.types import Array
 from .arm import ARM_JOINTS, JOINT_LIMITS
 from .geometry import quat_to_mat
@@ -246,7 +247,7 @@ class SideGraspPlanner:
             if q_grasp is None:
                 continue
             _, rot = self.ik.forward(q_grasp)
-            sign = 1.0 if float(rot[:, 1] @ y) >= 0 else -1.0
+            sign = 1.0 if float(dot(rot[:, 1], y)) >= 0 else -1.0
             q_pre = self._solve(target - c.standoff * z, z, sign * y, [q_grasp], (1.0,))
             if q_pre is None or not self._path_clear(self.home, q_pre):
                 continue

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core.numerics import norm
 from ...core.types import CostSpec
 from ...schemas.messages import Disturbance, State
 from ..base import NoTracker
@@ -117,7 +118,7 @@ class PickPlaceTracker(NoTracker):
             before = [self.shares[k] for k in sorted(self.shares) if k < t]
             self.grasp = grasp_from_shares(before[-self.window :])
             z = np.asarray(state.extras.get("ee_zaxis", np.full(3, np.nan)), dtype=np.float64)
-            self.grasp_tilt = round(float(abs(z[2]) / max(float(np.linalg.norm(z)), 1e-9)), 4)
+            self.grasp_tilt = round(float(abs(z[2]) / max(float(norm(z)), 1e-9)), 4)
         self.prev_hold = hold
         moves = _extra(state, EXTRA_CUBE_MOVES) if EXTRA_CUBE_MOVES in state.extras else 0.0
         for ev in self.events:

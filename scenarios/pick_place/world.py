@@ -49,6 +49,7 @@ import mujoco
 import numpy as np
 
 from ...core.m3p2i.rollout import sensor_layout
+from ...core.numerics import norm
 from ...core.scenario import FieldError, Reading
 from ...core.types import Array, EnvState
 from ...schemas.messages import Disturbance
@@ -217,7 +218,7 @@ class PickPlaceWorld:
     def place_error(self) -> float:
         """|p_A - (p_B + cube_edge z)| (m): cube A against the on-top-of-B position."""
         target = self.sensor(SENSOR_CUBE_B_POS) + np.array([0.0, 0.0, self.scene.cube_edge])
-        return float(np.linalg.norm(self.sensor(SENSOR_CUBE_A_POS) - target))
+        return float(norm(self.sensor(SENSOR_CUBE_A_POS) - target))
 
     def place_ori_error(self) -> float:
         """The symmetric orientation error phi(A, B) (unitless, 0..2)."""
@@ -309,5 +310,5 @@ class PickPlaceWorld:
                 f"on the table to {MAX_DROP_HEIGHT} m above it)",
             )  # fmt: skip
         other = CUBE_B if target == CUBE_A else CUBE_A
-        if float(np.linalg.norm(self.cube_pose(other)[:3] - pos)) < scene.cube_edge:
+        if float(norm(self.cube_pose(other)[:3] - pos)) < scene.cube_edge:
             raise FieldError("pose", f"{target} would overlap {other}")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...core.numerics import norm
 from ...core.scenario import FieldError
 from .config import ArenaConfig
 
@@ -45,7 +46,7 @@ class StartError(FieldError):
 def circle_box_gap(center: np.ndarray, box_c: np.ndarray, half: np.ndarray) -> float:
     """Distance from a point to an axis-aligned box's surface (negative inside)."""
     d = np.abs(center - box_c) - half
-    outside = float(np.linalg.norm(np.maximum(d, 0.0)))
+    outside = float(norm(np.maximum(d, 0.0)))
     inside = float(min(max(d[0], d[1]), 0.0))
     return outside + inside
 
@@ -90,7 +91,7 @@ def _dyn_obstacle(
     fo = np.asarray(cfg.fixed_obstacle_pos)
     for _ in range(1000):
         p = rng.uniform(-lim, lim, size=2)
-        if all(np.linalg.norm(p - q) > 1.2 for q in keep_clear) and np.linalg.norm(p - fo) > 0.8:
+        if all(norm(p - q) > 1.2 for q in keep_clear) and norm(p - fo) > 0.8:
             return (float(p[0]), float(p[1])), float(rng.uniform(-np.pi, np.pi))
     raise RuntimeError("no free place for the dynamic obstacle")
 
@@ -143,11 +144,11 @@ def random_free_box_place(
     robot_xy = np.zeros(2) if robot is None else np.asarray(robot[:2], dtype=np.float64)
     for _ in range(1000):
         p = rng.uniform(-lim, lim, size=2)
-        if robot is not None and np.linalg.norm(p - robot_xy) < min_robot_distance:
+        if robot is not None and norm(p - robot_xy) < min_robot_distance:
             continue
-        if goal is not None and np.linalg.norm(p - np.asarray(goal[:2])) < min_goal_distance:
+        if goal is not None and norm(p - np.asarray(goal[:2])) < min_goal_distance:
             continue
-        if dyn_obstacle is not None and np.linalg.norm(p - np.asarray(dyn_obstacle[:2])) < 0.7:
+        if dyn_obstacle is not None and norm(p - np.asarray(dyn_obstacle[:2])) < 0.7:
             continue
         start = Start(
             robot=(float(robot_xy[0]), float(robot_xy[1])),

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ...core.numerics import exp
 from ...core.types import Array, CostSpec, EnvState, Trajectory
 from .config import ArenaConfig
 from .geometry import phi_planar
@@ -170,7 +171,7 @@ def dyn_obstacle_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
     pred = pos + steps[:, None] * vel  # (T, 2)
     q = traj.qpos
     dist = _norm(q[..., ROBOT.start] - pred[:, 0], q[..., ROBOT.start + 1] - pred[:, 1])
-    out: Array = w.dyn_obs * np.exp(-dist)
+    out: Array = w.dyn_obs * exp(-dist)
     return out
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from ...core.numerics import norm
 from ...core.scenario import StateObservationError
 from ...core.types import Array
 from ...schemas.messages import State
@@ -45,7 +46,7 @@ class GoalErrors:
 
 def goal_errors(box_pos: Array, box_quat: Array, goal: Array, goal_yaw: float = 0.0) -> GoalErrors:
     """Errors of the box pose (pos (3,), quat (4,) w x y z) against the goal (x, y)."""
-    pos = float(np.linalg.norm(np.asarray(box_pos)[:2] - np.asarray(goal)[:2]))
+    pos = float(norm(np.asarray(box_pos)[:2] - np.asarray(goal)[:2]))
     ori = float(phi_axes(quat_to_mat(np.asarray(box_quat)), yaw_mat(goal_yaw)))
     return GoalErrors(pos=pos, ori=ori)
 
@@ -75,9 +76,9 @@ class PushPullStateObserver:
         if goal.shape not in ((2,), (3,)):
             raise StateObservationError(f"extras['goal'] must have shape (2,), got {goal.shape}")
         quat = state.qpos[5:9]
-        if not float(np.linalg.norm(quat)) > 1e-9:
+        if not float(norm(quat)) > 1e-9:
             raise StateObservationError("box quaternion qpos[5:9] is zero")
-        errors = goal_errors(state.qpos[2:5], quat / np.linalg.norm(quat), goal[:2])
+        errors = goal_errors(state.qpos[2:5], quat / norm(quat), goal[:2])
         return observe_goal(errors, self.config)
 
     def planner_extras(self, state: State) -> dict[str, Array]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...core.numerics import norm
 from ...schemas.messages import State
 from ..base import NoTracker
 from .config import ArenaConfig
@@ -47,5 +48,5 @@ def status(state: State) -> str:
     """``box=(x, y) dist=<box to goal> m`` of a State."""
     box = np.asarray(state.extras["box_pose"])
     goal = np.asarray(state.extras["goal"])
-    dist = float(np.linalg.norm(box[:2] - goal[:2]))
+    dist = float(norm(box[:2] - goal[:2]))
     return f"box=({box[0]:+.2f},{box[1]:+.2f}) dist={dist:.3f} m"

@@ -39,12 +39,14 @@ pushed as before.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
 from ...core.brake import VelocityBrake
+from ...core.numerics import dot, norm
 from ...core.scenario import FieldError, Reading
 from ...core.types import Array, EnvState
 from ...schemas.messages import Disturbance
@@ -69,7 +71,7 @@ def world_to_rollout(qpos: Array, qvel: Array) -> tuple[Array, Array]:
             f"push-pull world state must be qpos (9,), qvel (8,); got {qpos.shape}, {qvel.shape}"
         )
     w, x, y, z = qpos[5:9]
-    yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     rq = np.array([qpos[0], qpos[1], qpos[2], qpos[3], yaw])
     rv = np.array([qvel[0], qvel[1], qvel[2], qvel[3], qvel[7]])
     return rq, rv
@@ -136,7 +138,7 @@ class PushPullWorld:
 
     def box_yaw(self) -> float:
         w, x, y, z = self.box_quat()
-        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
     def dyn_pos(self) -> Array:
         return np.array(self.data.mocap_pos[self._dyn_mocap, :2])
@@ -173,11 +175,11 @@ class PushPullWorld:
             normal = np.array(c.frame[:2])  # from geom1 to geom2
             if g2 == self._dyn_geom:
                 normal = -normal  # now from the obstacle towards the other geom
-            n = float(np.linalg.norm(normal))
+            n = float(norm(normal))
             if n < 1e-9:
                 continue
             normal /= n
-            into = float(self.dyn_vel @ normal)
+            into = float(dot(self.dyn_vel, normal))
             if into > 0:
                 self.dyn_vel -= 2 * into * normal
         if hit:
