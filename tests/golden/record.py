@@ -9,10 +9,18 @@ before a change and after it:
 - Table II, in-process: vanilla 0-2, reactive 0-2, shelf 1, table 1;
 - one lock-step ``m3p2i up`` episode per scenario.
 
+The episodes are the same on every x86-64 host with AVX2 and FMA: the control path
+takes no numpy function whose code depends on the CPU and no BLAS or LAPACK
+(``core/numerics.py`` says how). :data:`SETTINGS` are the run-time settings that make
+this host compute as another host would: numpy without its AVX-512 paths (what an
+AVX2 host runs) and OpenBLAS on another kernel than the host's; the episodes must come
+out the same under each.
+
 Usage::
 
-    python tests/golden/record.py            # write tests/golden/episodes.json
-    python tests/golden/record.py --check    # compare with it, print the differences
+    python tests/golden/record.py                    # write tests/golden/episodes.json
+    python tests/golden/record.py --check            # compare with it, print the differences
+    python tests/golden/record.py --check --setting numpy-no-avx512
 
 ``tests/stack/test_golden.py`` (marked slow) runs the check.
 """
@@ -45,6 +53,17 @@ FIELDS = (
     "grasp_tilt",
     "alternatives_seen",
 )
+
+
+#: Setting name -> the environment that makes numpy and OpenBLAS compute as on another
+#: host. ``NPY_DISABLE_CPU_FEATURES`` may name features a host lacks (numpy ignores
+#: those); ``OPENBLAS_CORETYPE=Prescott`` (SSE3) runs on every x86-64 host and is the
+#: kernel no current host picks by itself.
+SETTINGS: dict[str, dict[str, str]] = {
+    "as-is": {},
+    "numpy-no-avx512": {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"},
+    "openblas-prescott": {"OPENBLAS_CORETYPE": "Prescott"},
+}
 
 
 def episodes() -> dict[str, list[str]]:
@@ -106,10 +125,12 @@ def summary(doc: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def run_one(argv: list[str], python: str) -> dict[str, Any]:
+def run_one(argv: list[str], python: str, setting: str = "as-is") -> dict[str, Any]:
+    """One episode's summary, run as ``python -m m3p2i_aip.cli.main ARGV`` under ``setting``."""
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "r.json"
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+        env.update(SETTINGS[setting])
         proc = subprocess.run(
             [python, "-m", "m3p2i_aip.cli.main", *argv, "--json", str(path)],
             env=env,
@@ -124,12 +145,14 @@ def run_one(argv: list[str], python: str) -> dict[str, Any]:
         return summary(json.loads(path.read_text()))
 
 
-def record(names: list[str] | None = None, python: str = sys.executable) -> dict[str, Any]:
+def record(
+    names: list[str] | None = None, python: str = sys.executable, setting: str = "as-is"
+) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, argv in episodes().items():
         if names and name not in names:
             continue
-        out[name] = run_one(argv, python)
+        out[name] = run_one(argv, python, setting)
         print(
             f"{name}: success={out[name].get('success')} time={out[name].get('time')}", flush=True
         )
@@ -157,8 +180,9 @@ def main() -> int:
     p.add_argument("--check", action="store_true", help="compare with the recorded file")
     p.add_argument("--only", action="append", default=[], help="episode name (repeatable)")
     p.add_argument("--out", type=Path, default=GOLDEN)
+    p.add_argument("--setting", choices=sorted(SETTINGS), default="as-is")
     args = p.parse_args()
-    now = record(args.only or None)
+    now = record(args.only or None, setting=args.setting)
     if args.check:
         golden = json.loads(GOLDEN.read_text())
         diffs = differences(golden, now)
