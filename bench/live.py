@@ -15,6 +15,7 @@ bridge's States, the Plans and Observations, and every service's Health.
 
 from __future__ import annotations
 
+import os
 import socket
 import sys
 import threading
@@ -167,6 +168,17 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """CPU time (user + system, s, every thread) process ``pid`` used so far (/proc), None
+    if it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("0.0.0.0", 0))
@@ -284,6 +296,16 @@ class LiveStack:
         return follow_episode(
             self.bus, self.robot, self.scenario, episode, stack=self.stack, on_state=on_state
         )
+
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU seconds each service has used so far, by name, and ``up`` for this process
+        (the router, the recorder and the episode's follower)."""
+        out = {"up": time.process_time()}
+        for name, proc in self.stack.children:
+            used = cpu_seconds(proc.pid)
+            if used is not None:
+                out[name] = used
+        return out
 
     def controller_state(self, timeout: float = 0.5) -> ControllerState | None:
         """The controller's ``controller/state`` reply, None without one."""

@@ -22,7 +22,11 @@ and the ratios ``hz_p50_ratio`` / ``hz_p10_ratio`` to it (the targets), with
 reference), ``latency_p50_ms`` / ``latency_p99_ms`` (the
 bridge's command latency, from the States' ``command_latency``), ``phases_ms``
 (the controller's iteration time by phase, the median of ``controller/state``
-samples) and the host's physical limit (``bench speed``'s, ms per iteration).
+samples), ``cpu`` (each service's CPU during the episodes, in cores: CPU seconds from
+/proc over wall seconds; ``up`` is the benchmark's own process, which holds the router,
+the recorder and the follower, as ``m3p2i up`` does) with ``cpu_beside_controller``
+(every one but the controller's, summed) and the host's physical limit (``bench
+speed``'s, ms per iteration).
 """
 
 from __future__ import annotations
@@ -153,14 +157,21 @@ def run_realtime(
             intervals: list[float] = []
             latencies: list[float] = []
             results: list[dict[str, Any]] = []
+            cpu: dict[str, float] = {}
+            wall = 0.0
             for r in range(runs):
                 seed = first_seed + r
                 t0 = time.monotonic()
+                cpu0 = live.cpu_seconds()
                 try:
                     res = live.episode(case, seed, options=options)
                 except Exception as exc:  # the row counts it as a failed run
                     res = {"success": False, "time": None, "end": f"{type(exc).__name__}: {exc}"}
                 results.append(res)
+                wall += time.monotonic() - t0
+                for name, used in live.cpu_seconds().items():
+                    if name in cpu0:
+                        cpu[name] = cpu.get(name, 0.0) + used - cpu0[name]
                 end = res.get("time") or float("inf")  # to the episode's end, not after
                 cmds = [a for a in rec.after("commands", t0) if a.msg.for_sim_time <= end]
                 for a, b in zip(cmds, cmds[1:], strict=False):
@@ -198,6 +209,10 @@ def run_realtime(
                 "latency_p99_ms": round(float(np.percentile(latencies, 99)), 1)
                 if latencies else None,
                 "phases_ms": phases.medians(),
+                "cpu": {k: round(v / wall, 3) for k, v in sorted(cpu.items())} if wall else {},
+                "cpu_beside_controller": round(
+                    sum(v for k, v in cpu.items() if k != "m3p2i") / wall, 3
+                ) if wall else None,
                 "failures": [
                     {"seed": first_seed + k, "end": r.get("end")}
                     for k, r in enumerate(results) if not r["success"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -97,6 +97,20 @@ class CostFn(Protocol):
     """
 
     def __call__(self, traj: Trajectory, env: EnvState) -> Array: ...
+
+
+@runtime_checkable
+class SplitCost(CostFn, Protocol):
+    """A CostFn in two parts, ``task + shared``: ``task`` is the alternative's own term,
+    ``shared`` one that does not depend on the alternative (None: none). Alternatives
+    whose shared terms are equal (``==``) share it, so an evaluator computes it once
+    over all their samples instead of once per alternative."""
+
+    @property
+    def task(self) -> CostFn: ...
+
+    @property
+    def shared(self) -> CostFn | None: ...
 
 
 @dataclass(frozen=True)

@@ -1,25 +1,34 @@
-"""MuJoCo rollout backend: batches of open-loop rollouts on C++ threads.
+"""MuJoCo rollout backend: batches of open-loop rollouts on the backend's own threads.
 
-One persistent ``mujoco.rollout.Rollout`` (its thread pool), one MjData per
-thread and preallocated output buffers are kept for the life of the backend.
-The rollout model is the controller's own (coarser than the world's).
+The batch is split into ``chunks_per_thread`` chunks per thread (default 2); each of
+``nthread`` threads (the caller's and ``nthread - 1`` kept for the life of the
+backend) takes the next chunk, rolls it out with ``mujoco.rollout`` on itself (a
+``Rollout(nthread=0)`` and an MjData of its own, the GIL released) and then hands it
+to the caller's ``on_chunk`` on the same thread: that is where the evaluator costs it,
+while the other threads still roll theirs out (costs overlap the rollouts, and are
+computed in parallel when the cost functions release the GIL, as compiled ones do).
+Each sample's rollout is independent of the chunk and thread it runs on (MuJoCo resets
+every rollout from its initial state), so the results are too. Preallocated output
+buffers are kept for the life of the backend. The rollout model is the controller's
+own (coarser than the world's).
 
 If the rollout model's timestep is finer than the control step ``dt``, each
 control is held for ``substeps = dt / timestep`` physics steps and the state
 is read at the end of each control step.
 
-Each batch is split into ``chunks_per_thread`` chunks per thread (default 2)
-instead of mujoco.rollout's default of 10 per thread: on this project's
-2-core machine 400 push-pull rollouts on 2 threads took 1.07 to 1.10 x the
-single-thread time / 2 with 20 chunks and 1.02 to 1.05 x with 4 (every chunk
-is a hand-off to a pool thread). Fewer chunks balance less finely; 2 per
-thread keeps one chunk of slack for a thread that finishes early.
+Two chunks per thread rather than one keep a chunk of slack for a thread that
+finishes early; on this project's 2-core machine 400 push-pull rollouts on 2 threads
+took 1.07 to 1.10 x the single-thread time / 2 with 20 chunks and 1.02 to 1.05 x with 4
+(every chunk is a hand-off to a thread), measured with MuJoCo's own thread pool.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
@@ -91,6 +100,16 @@ class RolloutOutput:
     sensor: Array
     diverged: npt.NDArray[np.bool_]
 
+    def part(self, start: int, stop: int) -> RolloutOutput:
+        """Samples [start, stop) (views)."""
+        sl = slice(start, stop)
+        return RolloutOutput(self.qpos[sl], self.qvel[sl], self.sensor[sl], self.diverged[sl])
+
+
+#: Called on the thread that rolled out samples [start, stop) with their output, right
+#: after their rollout: ``on_chunk(start, stop, output)``.
+ChunkFn = Callable[[int, int, RolloutOutput], None]
+
 
 class RolloutBackend:
     """Runs (M, T, nu) control batches from one initial state, M <= max_batch."""
@@ -128,7 +147,12 @@ class RolloutBackend:
         self.slices = state_slices(model)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
         self._models = [model] * max_batch
-        self._runner = mj_rollout.Rollout(nthread=nthread)
+        self._runners = [mj_rollout.Rollout(nthread=0) for _ in range(nthread)]
+        self._helpers = (
+            ThreadPoolExecutor(max_workers=nthread - 1, thread_name_prefix="rollout")
+            if nthread > 1
+            else None
+        )
         nstep = horizon * self.substeps
         self._nstep = nstep
         self._state = np.zeros((max_batch, nstep, self.nstate))
@@ -151,8 +175,11 @@ class RolloutBackend:
         )
 
     def close(self) -> None:
-        """Stop the thread pool."""
-        self._runner.close()
+        """Stop the threads."""
+        if self._helpers is not None:
+            self._helpers.shutdown(wait=True)
+        for runner in self._runners:
+            runner.close()
 
     def __enter__(self) -> RolloutBackend:
         return self
@@ -160,8 +187,11 @@ class RolloutBackend:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def run(self, state0: Array, controls: Array) -> RolloutOutput:
-        """Roll out ``controls`` (M, T, nu) from ``state0`` (nstate,)."""
+    def run(self, state0: Array, controls: Array, on_chunk: ChunkFn | None = None) -> RolloutOutput:
+        """Roll out ``controls`` (M, T, nu) from ``state0`` (nstate,); ``on_chunk`` sees
+        each chunk on the thread that rolled it out, right after (its exceptions are
+        raised here, after every chunk is done). ``diverged`` is set once all are done:
+        a chunk's part of it is not known to ``on_chunk``."""
         M, T, nu = controls.shape
         if T != self.horizon or nu != self.model.nu:
             raise ValueError(
@@ -180,26 +210,54 @@ class RolloutBackend:
             ctrl[:] = np.repeat(controls, self.substeps, axis=1)
         state = self._state[:M]
         sensor = self._sensor[:M]
-        self._runner.rollout(
-            self._models[:M],
-            self._datas,
-            init,
-            ctrl,
-            state=state,
-            sensordata=sensor,
-            nstep=self._nstep,
-            skip_checks=True,
-            chunk_size=max(1, math.ceil(M / (self.nthread * self.chunks_per_thread))),
-        )
         s = self.substeps
         st = state[:, s - 1 :: s]
+        out = RolloutOutput(
+            qpos=st[:, :, self.slices["qpos"]],
+            qvel=st[:, :, self.slices["qvel"]],
+            sensor=sensor[:, s - 1 :: s],
+            diverged=np.zeros(M, dtype=bool),
+        )
+        size = max(1, math.ceil(M / (self.nthread * self.chunks_per_thread)))
+        chunks = iter([(a, min(a + size, M)) for a in range(0, M, size)])
+        lock = threading.Lock()
+
+        def work(i: int) -> None:
+            runner, data = self._runners[i], self._datas[i]
+            while True:
+                with lock:
+                    chunk = next(chunks, None)
+                if chunk is None:
+                    return
+                a, b = chunk
+                runner.rollout(
+                    self._models[a:b], [data], init[a:b], ctrl[a:b],
+                    state=state[a:b], sensordata=sensor[a:b], nstep=self._nstep,
+                    skip_checks=True,
+                )  # fmt: skip
+                if on_chunk is not None:
+                    on_chunk(a, b, out.part(a, b))
+
+        helpers = []
+        if self._helpers is not None:
+            helpers = [self._helpers.submit(work, i) for i in range(1, self.nthread)]
+        error: BaseException | None = None
+        try:
+            work(0)
+        except BaseException as exc:  # the helpers' chunks must end before raising
+            error = exc
+        for h in helpers:
+            error = error or h.exception()
+        if error is not None:
+            raise error
         times = st[:, :, self.slices["time"].start]
         expected = state0[self.slices["time"].start] + self.dt * np.arange(1, T + 1)
         diverged = np.any(np.abs(times - expected) > 0.5 * self.model.opt.timestep, axis=1)
-        qpos = st[:, :, self.slices["qpos"]]
-        qvel = st[:, :, self.slices["qvel"]]
-        diverged |= ~np.isfinite(qpos).all(axis=(1, 2)) | ~np.isfinite(qvel).all(axis=(1, 2))
-        return RolloutOutput(qpos=qpos, qvel=qvel, sensor=sensor[:, s - 1 :: s], diverged=diverged)
+        diverged |= ~np.isfinite(out.qpos).all(axis=(1, 2)) | ~np.isfinite(out.qvel).all(
+            axis=(1, 2)
+        )
+        out.diverged[:] = diverged
+        return out
 
 
 def advance_state(

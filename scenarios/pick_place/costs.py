@@ -71,8 +71,9 @@ Units: metres, radians; costs are unitless.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -81,6 +82,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ...core.numerics import dot, exp, norm
 from ...core.types import Array, CostSpec, EnvState, Trajectory
 from ..rotations import quat_y_axis, row_norm
+from . import kernels
 from .arm import JOINT_LIMITS
 from .geometry import (
     abs_cosine,
@@ -329,81 +331,31 @@ def top_clearance_cost(
     Under the plate c < 0 (link 7 is in it): the 0.16 s horizon cannot see that the
     top grasp ends there, and without it the top alternative kept the weight while
     its hand rested at the plate's edge."""
+    return np.full(traj.sensor.shape[:2], top_clearance_value(traj, env, w, planner))
+
+
+def top_clearance_value(
+    traj: Trajectory, env: EnvState, w: CostWeights, planner: SideGraspPlanner
+) -> float:
+    """:func:`top_clearance_cost`'s one value (0 without weight or obstacles)."""
     if w.top_clearance == 0 or not planner.obstacle_geoms:
-        return np.zeros(traj.sensor.shape[:2])
+        return 0.0
     a_pos, a_quat, _, _ = start_cube_poses(traj, env)
     c = planner.top_clearance(a_pos, a_quat)
-    value = w.top_clearance * math.exp(-max(c, 0.0) / w.top_clearance_scale)
-    return np.full(traj.sensor.shape[:2], value)
+    return w.top_clearance * math.exp(-max(c, 0.0) / w.top_clearance_scale)
 
 
-@dataclass(frozen=True)
-class ArmPoints:
-    """The elbow, wrist, flange and grasp point, (K, T, 4, 3) in m, and their least and
-    greatest coordinates over the batch, (4, 3) each: read once per cost call for the
-    range bounds of the stick and shelf terms."""
-
-    points: Array
-    lo: Array
-    hi: Array
-
-    @classmethod
-    def of(cls, traj: Trajectory) -> ArmPoints:
-        pts = np.stack([traj.s(n) for n in (*SENSOR_ARM_POINTS, SENSOR_EE_POS)], axis=-2)
-        lo, hi = _batch_bounds(pts)
-        return cls(pts, lo, hi)
-
-
-def obstacle_cost(
-    traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...], arm: ArmPoints | None = None
-) -> Array:
+def obstacle_cost(traj: Trajectory, w: CostWeights, obstacles: tuple[Box, ...]) -> Array:
     """(Ours) w_obstacle sum_p exp(-max(c_p, 0) / scale) over the robot's clearance points
     (obstacles.py) to the shelf's plate and post, (K, T). The rollout model lets only
     the hand collide; the arm links would pass through the plate in a rollout."""
-    arm = arm or ArmPoints.of(traj)
-    if _obstacles_out_of_range(arm, w, obstacles):
-        return np.zeros(arm.points.shape[:2])
-    elbow, wrist, flange, ee = (arm.points[..., i, :] for i in range(4))
+    elbow, wrist, flange = (traj.s(n) for n in SENSOR_ARM_POINTS)
     rot = quat_to_mat(traj.s(SENSOR_EE_QUAT))
-    pts = clearance_points(elbow, wrist, flange, ee, rot, w.hand_back, w.hand_half_width)
+    pts = clearance_points(
+        elbow, wrist, flange, traj.s(SENSOR_EE_POS), rot, w.hand_back, w.hand_half_width
+    )
     c = clearance(pts, np.asarray(POINT_RADII), obstacles)
     return np.asarray(w.obstacle * exp(-np.maximum(c, 0.0) / w.obstacle_scale).sum(axis=-1))
-
-
-def _obstacles_out_of_range(arm: ArmPoints, w: CostWeights, obstacles: tuple[Box, ...]) -> bool:
-    """Whether every clearance point clears every box by more than 6 ``obstacle_scale``
-    (each term below 0.0025 ``obstacle``), from a bound on the four sensor points
-    alone: no point of a box is nearer its centre than its half-diagonal, the
-    hand's points lie within |(hand_back, hand_half_width)| of the grasp point and the
-    forearm's middle within half the elbow-wrist distance of either end."""
-    hand = math.hypot(w.hand_back, w.hand_half_width)
-    r = max(POINT_RADII)
-    centres = np.array([b.centre for b in obstacles], float)  # (B, 3)
-    reach = row_norm(np.array([b.half for b in obstacles], float)) + r + 6 * w.obstacle_scale
-    pts, lo, hi = arm.points, arm.lo, arm.hi
-    forearm_half = 0.5 * row_norm(pts[..., 0, :] - pts[..., 1, :])  # (K, T)
-    # first the same bound over the points' bounding boxes (a lower bound of it: most
-    # iterations end here), then point by point
-    d = row_norm(np.maximum(np.maximum(lo[:, None] - centres, centres - hi[:, None]), 0.0))
-    if _obstacle_bound(d, float(forearm_half.max()), hand, reach):
-        return True
-    return _obstacle_bound(
-        row_norm(pts[..., None, :] - centres), forearm_half[..., None], hand, reach
-    )
-
-
-def _batch_bounds(points: Array) -> tuple[Array, Array]:
-    """The least and greatest coordinates (P, 3) of points (K, T, P, 3) over the batch."""
-    flat = points.reshape(-1, *points.shape[-2:])
-    return flat.min(axis=0), flat.max(axis=0)
-
-
-def _obstacle_bound(d: Array, forearm_half: Array | float, hand: float, reach: Array) -> bool:
-    """``_obstacles_out_of_range``'s test from the distances d (..., 4, B) of the elbow,
-    wrist, flange and grasp point to the B box centres (or lower bounds of them)."""
-    forearm = np.minimum(d[..., 0, :], d[..., 1, :]) - forearm_half
-    nearest = np.minimum(np.minimum(d[..., :3, :].min(axis=-2), d[..., 3, :] - hand), forearm)
-    return bool((nearest.reshape(-1, reach.shape[0]).min(axis=0) > reach).all())
 
 
 def start_cube_poses(traj: Trajectory, env: EnvState) -> tuple[Array, Array, Array, Array]:
@@ -525,73 +477,38 @@ def stick_gap(
     return np.asarray(gap), np.asarray(weight)
 
 
-def _stick_out_of_range(traj: Trajectory, arm: ArmPoints, centre: Array, w: CostWeights) -> bool:
-    """Whether every capsule of ``robot_capsules`` clears the stick (centre (T, 3)) by more
-    than 6 ``stick_scale`` (each term below 0.0025 ``stick``), from a bound that needs
-    no segment pairs and no capsules: no point of a capsule is nearer the stick's
-    centre than the capsule's midpoint less half its length (the hand's crosswise
-    capsule: its middle ``hand_back`` behind the grasp point along the hand's z axis,
-    ``hand_half_width`` long either side), nor the stick's points nearer than their
-    centre less the stick's half-length."""
-    joints = arm.points
-    hand = joints[..., 3, :] - w.hand_back * traj.s(SENSOR_EE_ZAXIS)
-    mids = np.concatenate(
-        [
-            0.5 * (joints[..., :-1, :] + joints[..., 1:, :]),
-            np.stack([hand, traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS)], -2),
-        ],
-        axis=-2,
-    )  # (K, T, 6, 3): the capsules' middles
-    halves = 0.5 * row_norm(joints[..., 1:, :] - joints[..., :-1, :])  # (K, T, 3)
-    less = np.array([w.arm_radius] * 3 + [w.hand_half_width + w.hand_radius, 0.0, 0.0])
-    less += w.stick_half_length + w.stick_radius + 6 * w.stick_scale
-    # first over the middles' and the centres' bounding boxes (a lower bound: most
-    # iterations end here), then middle by middle
-    lo, hi = _batch_bounds(mids)
-    c_lo, c_hi = centre.min(axis=0), centre.max(axis=0)
-    gap = row_norm(np.maximum(np.maximum(lo - c_hi, c_lo - hi), 0.0))  # (6,)
-    gap[:3] -= halves.reshape(-1, 3).max(axis=0)
-    if bool((gap > less).all()):
-        return True
-    d = row_norm(mids - centre[None, :, None, :])
-    d[..., :3] -= halves
-    return bool((d.reshape(-1, 6).min(axis=0) > less).all())
-
-
 def collision_cost(
     traj: Trajectory, env: EnvState, w: CostWeights, obstacles: tuple[Box, ...] = ()
 ) -> Array:
     """Moving-stick avoidance for the arm, hand and fingertips, table avoidance for the
-    fingertips, clearance to the shelf's ``obstacles`` for the arm and hand, (K, T)."""
+    fingertips, clearance to the shelf's ``obstacles`` for the arm and hand, the joint
+    limits and speeds, (K, T): the action-independent term, the same for every action."""
     tips = (traj.s(SENSOR_FINGER_LEFT_POS), traj.s(SENSOR_FINGER_RIGHT_POS))
     cost = np.zeros(tips[0].shape[:2])
-    arm: ArmPoints | None = None  # read once for the stick's and the shelf's range bounds
     stick = stick_prediction(traj, env)
     if stick is not None and w.stick > 0:
         centre, vel = stick
-        axis = np.asarray(w.stick_axis, float)
-        axis = axis / max(float(norm(axis)), 1e-9) * w.stick_half_length
-        a, b = centre - axis, centre + axis
-        moving = w.stick_shadow > 0 and float(norm(vel)) > 1e-9
-        far = False  # a moving stick is always charged (its shadow reaches ahead)
-        if not moving:
-            arm = ArmPoints.of(traj)
-            far = _stick_out_of_range(traj, arm, centre, w)
-        if not far:
-            starts, ends, radii = robot_capsules(traj, w)
-            gap, weight = stick_gap(starts, ends, a, b, vel, w.stick_shadow)
-            clear = np.maximum(gap - radii - w.stick_radius, 0.0)
-            cost += w.stick * (weight * exp(-clear / w.stick_scale)).sum(axis=-1)
+        axis = stick_half_axis(w)
+        starts, ends, radii = robot_capsules(traj, w)
+        gap, weight = stick_gap(starts, ends, centre - axis, centre + axis, vel, w.stick_shadow)
+        clear = np.maximum(gap - radii - w.stick_radius, 0.0)
+        cost += w.stick * (weight * exp(-clear / w.stick_scale)).sum(axis=-1)
     if w.table > 0:
         left, right = (exp(-np.maximum(p[..., 2] - w.table_top, 0.0) / w.table_scale) for p in tips)
         cost += w.table * (left + right)
     if obstacles and w.obstacle > 0:
-        cost += obstacle_cost(traj, w, obstacles, arm)
+        cost += obstacle_cost(traj, w, obstacles)
     if w.limits > 0:
         cost += w.limits * joint_limit_margin(traj.qpos, w)
     if w.joint_speed > 0:
         cost += w.joint_speed * joint_speed_squared(traj.qvel, w)
     return cost
+
+
+def stick_half_axis(w: CostWeights) -> Array:
+    """The stick's half axis (3,) m: ``stick_axis`` scaled to ``stick_half_length``."""
+    axis = np.asarray(w.stick_axis, float)
+    return np.asarray(axis / max(float(norm(axis)), 1e-9) * w.stick_half_length)
 
 
 def joint_speed_squared(qvel: Array, w: CostWeights) -> Array:
@@ -614,35 +531,159 @@ def joint_limit_margin(qpos: Array, w: CostWeights) -> Array:
     return np.asarray(np.maximum(w.limit_margin - room, 0.0).sum(axis=-1) / w.limit_margin)
 
 
-_Term = Callable[[Trajectory, EnvState], Array]
+def _zeros(traj: Trajectory) -> Array:
+    return np.zeros(traj.sensor.shape[:2])
+
+
+@dataclass(frozen=True)
+class TaskCost:
+    """An action's own term, a CostFn: ``reach`` (the grasp ``grasp`` with its ``psi``;
+    with ``side_planner``, a side reach through its planned approach and a top reach
+    with the blocked column's cost-to-go), ``pick``, ``prePlace`` or ``place``.
+
+    Computed by the compiled kernels (kernels.py); :meth:`reference` is the same term by
+    this module's numpy functions."""
+
+    action: str
+    weights: CostWeights
+    psi: float = 1.0
+    grasp: str = "top"
+    side_planner: SideGraspPlanner | None = None
+
+    @cached_property
+    def _w(self) -> kernels.Weights:
+        return kernels.weights_of(self.weights)
+
+    def add(self, traj: Trajectory, env: EnvState, out: Array) -> None:
+        """Add the term of ``traj`` to ``out`` (K, T)."""
+        s, ix, w, dt = traj.sensor, kernels.sensors_of(traj.layout), self._w, traj.dt
+        if self.action == "reach":
+            planner = self.side_planner
+            side = None
+            if planner is not None and self.grasp == "side":
+                side = side_plan_for(traj, env, planner)
+            if side is None:
+                kernels.reach_top(s, ix, self.psi, dt, w, out)
+            else:
+                q_grasp, q_pre = np.asarray(side.q_grasp, float), np.asarray(side.q_pre, float)
+                kernels.reach_side(
+                    s, traj.qpos, ix, self.psi, dt, w, np.asarray(side.approach, float),
+                    float(side.standoff), q_grasp, q_pre, out,
+                )  # fmt: skip
+            if planner is not None and self.grasp == "top":
+                out += top_clearance_value(traj, env, self.weights, planner)
+        elif self.action == "pick":
+            kernels.pick(s, ix, dt, w, out)
+        elif self.action == "prePlace":
+            kernels.preplace(s, ix, w, out)
+        else:
+            kernels.place(s, ix, w, out)
+
+    def __call__(self, traj: Trajectory, env: EnvState) -> Array:
+        """(K, T) step costs of ``traj``."""
+        out = _zeros(traj)
+        self.add(traj, env, out)
+        return out
+
+    def reference(self, traj: Trajectory, env: EnvState) -> Array:
+        """The term by the numpy formulas (reach_cost, pick_cost, ...): (K, T)."""
+        w, planner = self.weights, self.side_planner
+        if self.action == "reach":
+            if planner is None:
+                return reach_cost(traj, env, self.psi, w)
+            if self.grasp == "top":
+                return reach_cost(traj, env, self.psi, w) + top_clearance_cost(
+                    traj, env, w, planner
+                )
+            return reach_cost(traj, env, self.psi, w, side_plan_for(traj, env, planner))
+        if self.action == "pick":
+            return pick_cost(traj, env, w)
+        if self.action == "prePlace":
+            return preplace_cost(traj, env, w)
+        return place_cost(traj, env, w)
+
+
+@dataclass(frozen=True)
+class CollisionCost:
+    """The action-independent term (:func:`collision_cost`), a CostFn: the same for every
+    action with the same weights and obstacles, so an evaluator computes it once for
+    all the samples of those actions. Compiled; :meth:`reference` is the numpy one."""
+
+    weights: CostWeights
+    obstacles: tuple[Box, ...] = ()
+
+    @cached_property
+    def _args(self) -> tuple[kernels.Weights, Array, Array, Array, Array]:
+        w = self.weights
+        boxes = np.array([(*b.centre, *b.half) for b in self.obstacles], float).reshape(-1, 6)
+        half = stick_half_axis(w)
+        return (
+            kernels.weights_of(w),
+            half,
+            boxes,
+            np.asarray(POINT_RADII, float),
+            np.asarray(w.joint_limits, float),
+        )
+
+    def add(self, traj: Trajectory, env: EnvState, out: Array) -> None:
+        """Add the term of ``traj`` to ``out`` (K, T)."""
+        w, half, boxes, radii, limits = self._args
+        if limits.shape[0] > traj.qpos.shape[-1] or limits.shape[0] > traj.qvel.shape[-1]:
+            raise ValueError(f"qpos / qvel have fewer entries than the arm's {len(limits)}")
+        stick = np.zeros(10)
+        known = stick_prediction(traj, env)
+        if known is not None:
+            stick[0] = 1.0
+            stick[1:4] = np.asarray(env.values[ENV_STICK_POS], float).reshape(3)
+            stick[4:7] = known[1]
+            stick[7:10] = half
+        kernels.collision(
+            traj.sensor, traj.qpos, traj.qvel, kernels.sensors_of(traj.layout), traj.dt, w,
+            stick, boxes, radii, limits, out,
+        )  # fmt: skip
+
+    def __call__(self, traj: Trajectory, env: EnvState) -> Array:
+        """(K, T) step costs of ``traj``."""
+        out = _zeros(traj)
+        self.add(traj, env, out)
+        return out
+
+    def reference(self, traj: Trajectory, env: EnvState) -> Array:
+        """The term by the numpy formulas (:func:`collision_cost`): (K, T)."""
+        return collision_cost(traj, env, self.weights, self.obstacles)
 
 
 @dataclass(frozen=True)
 class PickPlaceCost:
-    """A CostFn: the action's term plus, if ``collision``, the avoidance term."""
+    """A CostFn: the action's ``task`` term plus the avoidance term ``shared`` (None when
+    the action's params say ``collision=False``); ``params``: the spec's."""
 
-    action: str
-    term: _Term
-    weights: CostWeights
-    collision: bool = True
+    task: TaskCost
+    shared: CollisionCost | None
     params: Mapping[str, Any] = field(default_factory=dict)
-    obstacles: tuple[Box, ...] = ()
+
+    @property
+    def action(self) -> str:
+        return self.task.action
 
     def __call__(self, traj: Trajectory, env: EnvState) -> Array:
         """(K, T) step costs of ``traj``; finite for finite states."""
-        cost = self.term(traj, env)
-        if self.collision:
-            cost = cost + collision_cost(traj, env, self.weights, self.obstacles)
-        return np.asarray(cost, dtype=float)
+        out = self.task(traj, env)
+        if self.shared is not None:
+            self.shared.add(traj, env, out)
+        return out
+
+    def reference(self, traj: Trajectory, env: EnvState) -> Array:
+        """The same by the numpy formulas."""
+        out = self.task.reference(traj, env)
+        return out if self.shared is None else out + self.shared.reference(traj, env)
 
     def terms(self, traj: Trajectory, env: EnvState) -> dict[str, Array]:
         """``{<action>: its task term, "collision": the avoidance term}``, each (K, T);
         they add up to :meth:`__call__`."""
-        out = {self.action: np.asarray(self.term(traj, env), dtype=float)}
-        if self.collision:
-            out["collision"] = np.asarray(
-                collision_cost(traj, env, self.weights, self.obstacles), dtype=float
-            )
+        out = {self.action: self.task(traj, env)}
+        if self.shared is not None:
+            out["collision"] = self.shared(traj, env)
         return out
 
 
@@ -695,30 +736,6 @@ def build_cost(
         known = ", ".join(sorted(_PARAMS[spec.action]))
         raise ValueError(f"unknown params {sorted(extra)} for {spec.action!r}; known: {known}")
     collision = bool(params.get("collision", True))
-    term: _Term
-    if spec.action == "reach":
-        grasp, psi = _grasp(params, w)
-
-        def term(t: Trajectory, e: EnvState) -> Array:
-            if side_planner is None:
-                return reach_cost(t, e, psi, w)
-            if grasp == "top":
-                return reach_cost(t, e, psi, w) + top_clearance_cost(t, e, w, side_planner)
-            return reach_cost(t, e, psi, w, side_plan_for(t, e, side_planner))
-
-    elif spec.action == "pick":
-
-        def term(t: Trajectory, e: EnvState) -> Array:
-            return pick_cost(t, e, w)
-
-    elif spec.action == "prePlace":
-
-        def term(t: Trajectory, e: EnvState) -> Array:
-            return preplace_cost(t, e, w)
-
-    else:
-
-        def term(t: Trajectory, e: EnvState) -> Array:
-            return place_cost(t, e, w)
-
-    return PickPlaceCost(spec.action, term, w, collision, params, obstacles)
+    grasp, psi = _grasp(params, w) if spec.action == "reach" else ("top", 1.0)
+    task = TaskCost(spec.action, w, psi, grasp, side_planner)
+    return PickPlaceCost(task, CollisionCost(w, obstacles) if collision else None, params)

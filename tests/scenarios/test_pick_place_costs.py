@@ -124,20 +124,21 @@ def test_row_norm_is_numpy_norm_bit_for_bit() -> None:
     assert row_norm(np.array([3.0, 4.0])) == 5.0
 
 
-def test_range_bounds_skip_far_terms_and_match_the_exact_test() -> None:
-    """The stick and shelf terms are skipped only when every point is out of range: the
-    bounding-box test may not skip what the point-by-point test keeps."""
+def test_far_stick_and_shelf_terms_vanish() -> None:
+    """Computed for every sample (no batch-wide skip): far from the arm the stick's and the
+    shelf's terms are below 1e-9 of their weights, and one sample by the plate does not
+    change another's."""
     w = costs.CostWeights()
     boxes = (costs.Box((0.0, -0.4, 1.2), (0.1, 0.1, 0.01)),)
     far = traj(state(ee=(0.5, 0.3, 1.2)))
-    assert costs.obstacle_cost(far, w, boxes)[0, 0] == 0.0
+    assert costs.obstacle_cost(far, w, boxes)[0, 0] < 1e-9 * w.obstacle
     near = traj(state(ee=(0.5, 0.3, 1.2)), state(ee=(0.0, -0.4, 1.23)))
     c = costs.obstacle_cost(near, w, boxes)
-    assert c[1, 0] > 0.1 * w.obstacle  # a sample by the plate keeps the term for the batch
+    assert c[1, 0] > 0.1 * w.obstacle and c[0, 0] < 1e-9 * w.obstacle
     stick = {costs.ENV_STICK_POS: np.array([0.5, 0.3, 1.45]), costs.ENV_STICK_VEL: np.zeros(3)}
     off = {costs.ENV_STICK_POS: np.array([0.5, 3.0, 1.45]), costs.ENV_STICK_VEL: np.zeros(3)}
     ws = costs.CostWeights(table=0.0, limits=0.0, joint_speed=0.0)
-    assert costs.collision_cost(far, EnvState(values=off), ws)[0, 0] == 0.0
+    assert costs.collision_cost(far, EnvState(values=off), ws)[0, 0] < 1e-9 * ws.stick
     assert costs.collision_cost(far, EnvState(values=stick), ws)[0, 0] > 0.0
 
 
@@ -268,9 +269,9 @@ def test_collision_cost_guards_the_arm_hand_and_fingertips() -> None:
     )
     assert extra_hit[0] == pytest.approx(w.stick * expected, rel=1e-6)
     assert (cost(t, away) - base(t, EnvState()))[0, 0] < 0.01
-    # 1 m away the term is skipped (every capsule clears it by > 6 stick_scale)
+    # 1 m away every capsule clears it by more than 18 stick_scale: below 1e-6 of stick
     far = EnvState(values={"stick_pos": np.array([0.0, 1.0, 1.3]), "stick_vel": np.zeros(3)})
-    assert np.array_equal(cost(t, far), base(t, EnvState()))
+    np.testing.assert_allclose(cost(t, far), base(t, EnvState()), rtol=0, atol=1e-6 * w.stick)
     # the forearm alone crossing the stick's axis counts too
     forearm = state(ee=(0.0, -0.3, 1.1), arm=((0.0, 0.6, 0.2), (0.0, 0.3, 0.2), (0.0, 0.3, 0.2)))
     cross = (cost(traj(forearm), hit) - base(traj(forearm), EnvState()))[0, 0]

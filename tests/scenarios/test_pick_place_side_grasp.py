@@ -171,10 +171,10 @@ def test_top_clearance_and_obstacle_costs(scenario: PickPlaceScenario) -> None:
     # the start state's cube pose in the env wins over the rollouts' first step
     moved = EnvState(values={n: on_table.s(n)[0, 0] for n in costs.CUBE_POSE_SENSORS})
     assert costs.top_clearance_cost(under, moved, w, planner)[0, 0] < 1e-3 * w.top_clearance
-    # at home the arm is far from the shelf (the cheap range test skips it); a vertical
-    # hand under the plate has its flange point in it, about 1 per point inside
+    # at home the arm is far from the shelf; a vertical hand under the plate has its
+    # flange point in it, about 1 per point inside
     home = _traj(scenario, np.array([HOME_Q]), shelf_cube(cfg))
-    assert costs.obstacle_cost(home, w, box)[0, 0] == 0.0
+    assert costs.obstacle_cost(home, w, box)[0, 0] < 1e-3 * w.obstacle
     top = planner.ik.solve(
         shelf_cube(cfg) + [0, 0, w.reach_offset],
         np.array([0, 0, -1.0]),
