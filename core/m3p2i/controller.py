@@ -152,6 +152,15 @@ class M3P2I:
         self.means: dict[str, Array] = {}
         self.betas: dict[str, float] = {}
         self.beta_blend = self.cfg.beta_init
+        self._ready: Array | None = None  # noise drawn ahead by prepare()
+
+    def prepare(self, alternatives: Sequence[Alternative]) -> None:
+        """Draw the next iteration's noise now, for ``alternatives``' sample counts: a
+        caller that waits between iterations (a realtime controller, for its next State)
+        takes the draw off the way from the State to the command. The next
+        :meth:`sample` uses it if its alternatives take as many samples, else draws
+        again (the stream then skips the points drawn here)."""
+        self._ready = self.sampler.sample(sum(self.samples_of(a) for a in alternatives))
 
     def _bounds(self, alt: Alternative) -> tuple[Array, Array]:
         lo = self.u_min if alt.u_min is None else np.maximum(self.u_min, alt.u_min)
@@ -188,7 +197,10 @@ class M3P2I:
                 del self.means[key]
                 del self.betas[key]
         counts = [self.samples_of(a) for a in alternatives]
-        eps = self.sampler.sample(sum(counts))
+        ready, self._ready = self._ready, None
+        eps = ready if ready is not None and len(ready) == sum(counts) else None
+        if eps is None:
+            eps = self.sampler.sample(sum(counts))
         controls = np.empty_like(eps)
         groups: list[Group] = []
         start = 0

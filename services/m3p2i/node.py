@@ -676,6 +676,8 @@ class ControllerNode(Service):
             self._snapshot = _Snapshot(
                 state.episode, sampled, r, timings, self._rate_hz, state.sim_time, record
             )
+        if self.options.pace == "realtime":  # the next noise while the next State comes
+            self.controller.prepare(bound.alternatives)
         return command
 
     # -- introspection ----------------------------------------------------------------

@@ -116,6 +116,22 @@ def test_noise_scale_scales_the_alternatives_noise():
             Alternative("a", noise_scale=bad)
 
 
+def test_noise_drawn_ahead_is_the_noise_drawn_then():
+    """prepare() draws the next iteration's noise early: the same samples as drawing it in
+    sample(); for other sample counts sample() draws anew, and a reset forgets it."""
+    alts = [Alternative("a"), Alternative("b")]
+    ahead, now = M3P2I(cfg(), seed=3), M3P2I(cfg(), seed=3)
+    for _ in range(3):
+        ahead.prepare(alts)
+        np.testing.assert_array_equal(ahead.sample(alts)[0], now.sample(alts)[0])
+    ahead.prepare(alts)
+    fewer, _ = ahead.sample([Alternative("a")])
+    assert fewer.shape[0] == ahead.samples_of(Alternative("a"))
+    ahead.prepare(alts)
+    ahead.reset()
+    assert ahead._ready is None
+
+
 def test_alternatives_may_ask_for_their_own_sample_count():
     c = M3P2I(cfg(), seed=0)
     controls, groups = c.sample([Alternative("a", samples=20), Alternative("b")])
