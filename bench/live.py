@@ -77,11 +77,13 @@ class Recorder:
     each service, by ``"<service>/<id>"``; ``gaps``: messages missing by sequence
     number, per stream (``cmd``, ``state``, ..., ``health/<service>/<id>``);
     ``restarts``: times a stream's numbering started again (its sender restarted,
-    or a message came twice or out of order).
+    or a message came twice or out of order). With ``paced`` the States are the paced
+    stream's (``state/paced``, numbered with gaps by design: not counted in ``gaps``).
     """
 
-    def __init__(self, bus: Bus, robot: str) -> None:
+    def __init__(self, bus: Bus, robot: str, *, paced: bool = False) -> None:
         rk = keys.RobotKeys(robot)
+        state_key = rk.state_paced if paced else rk.state
         self.lock = threading.Lock()
         self.commands: deque[Arrival] = deque(maxlen=KEEP)
         self.states: deque[Arrival] = deque(maxlen=KEEP)
@@ -93,12 +95,13 @@ class Recorder:
         self.restarts: dict[str, int] = {}  # times a stream's sequence started again
         self._last_seq: dict[str, int] = {}
 
-        def keep(into: deque[Arrival], stream: str) -> Callable[[Any], None]:
+        def keep(into: deque[Arrival], stream: str | None) -> Callable[[Any], None]:
             def on(msg: Any) -> None:
                 now = time.monotonic()
                 with self.lock:
                     into.append(Arrival(now, msg))
-                    self._sequence(stream, msg.seq)
+                    if stream is not None:
+                        self._sequence(stream, msg.seq)
 
             return on
 
@@ -109,7 +112,9 @@ class Recorder:
 
         self._subs: list[Subscription] = [
             bus.subscribe(rk.cmd, Command, keep(self.commands, "cmd"), queue_size=1024),
-            bus.subscribe(rk.state, State, keep(self.states, "state"), queue_size=1024),
+            bus.subscribe(
+                state_key, State, keep(self.states, None if paced else "state"), queue_size=1024
+            ),
             bus.subscribe(rk.plan, Plan, keep(self.plans, "plan"), queue_size=256),
             bus.subscribe(
                 rk.observation,
@@ -211,6 +216,8 @@ class LiveStack:
         seed: the controller's sampler seed.
         robot: robot namespace.
         start_timeout: seconds to wait for every service's liveliness token.
+        paced_states: the recorder takes the paced State stream (``state/paced``, as the
+            observer and a follower do) instead of every State.
     """
 
     def __init__(
@@ -224,6 +231,7 @@ class LiveStack:
         seed: int = 0,
         robot: str = "robot0",
         start_timeout: float = 90.0,
+        paced_states: bool = False,
     ) -> None:
         self.scenario = scenario
         self.robot = robot
@@ -265,7 +273,7 @@ class LiveStack:
                 self.stack.spawn(name, cmd)
             self.bus = open_bus(local_peer_settings(self.endpoint, robot, "bench"))
             wait_for_tokens(self.bus, stack_tokens(self.config), [self.stack], start_timeout)
-            self.recorder = Recorder(self.bus, robot)
+            self.recorder = Recorder(self.bus, robot, paced=paced_states)
         except BaseException:
             self.close()
             raise

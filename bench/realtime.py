@@ -148,7 +148,11 @@ def run_realtime(
     rows: list[dict[str, Any]] = []
     with ExitStack() as stack:
         link = stack.enter_context(veth_namespace("m3p2i-rt")) if remote_bridge else None
-        live = stack.enter_context(LiveStack(scenario, bridge_link=link, seed=first_seed))
+        # the paced States are enough for the latencies, and keep this process (the
+        # router, the follower) at what ``m3p2i up``'s costs
+        live = stack.enter_context(
+            LiveStack(scenario, bridge_link=link, seed=first_seed, paced_states=True)
+        )
         rec = live.recorder
         assert rec is not None
         for i, (case, options) in enumerate(parsed):

@@ -2,7 +2,7 @@
 
 Everything of one robot lives under ``m3p2i/<robot>/``::
 
-    m3p2i/<robot>/state | cmd | observation | plan | disturbance     (pub/sub)
+    m3p2i/<robot>/state | state/paced | cmd | observation | plan | disturbance  (pub/sub)
     m3p2i/<robot>/planner/state | controller/state | controller/config (queryables)
     m3p2i/<robot>/bridge/reset | bridge/disturbance | bridge/estop    (queryables)
     m3p2i/<robot>/bridge/status                                      (queryable)
@@ -115,6 +115,14 @@ class RobotKeys:
     def state(self) -> str:
         """Bridge -> all: :class:`~m3p2i_aip.schemas.messages.State`."""
         return f"{self.prefix}/state"
+
+    @property
+    def state_paced(self) -> str:
+        """Bridge -> all: the :class:`~m3p2i_aip.schemas.messages.State` stream at the
+        control period (in realtime the first State of every control period of sim time,
+        in lock-step every State): for the services that work at the control rate (the
+        observer, the injector, a follower), so that they do not receive every State."""
+        return f"{self.prefix}/state/paced"
 
     @property
     def cmd(self) -> str:

@@ -36,6 +36,7 @@ __all__ = ["QUERYABLES", "TOPICS", "key_exprs", "message_type", "queryable_types
 #: Published key (relative to ``m3p2i/<robot>/``) -> its message type.
 TOPICS: Final[dict[str, type[Message]]] = {
     "state": State,
+    "state/paced": State,
     "cmd": Command,
     "observation": Observation,
     "plan": Plan,

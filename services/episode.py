@@ -115,7 +115,8 @@ def follow_episode(
 ) -> dict[str, Any]:
     """Reset the bridge for ``episode`` and follow it to its end; return the result.
 
-    ``on_state`` / ``on_observation`` also see every State / Observation of the
+    The States are the paced stream's (``state/paced``: those the observer observes);
+    ``on_state`` / ``on_observation`` also see every one of them / every Observation of the
     episode (on the subscriptions' threads), so that a benchmark measures
     through the same subscriptions instead of adding its own. Raises
     :class:`EpisodeError` when the reset is refused, a service of ``stack`` dies
@@ -199,7 +200,7 @@ def follow_episode(
             tracker.on_disturbance(msg)
 
     subs = [
-        bus.subscribe(rk.state, State, gated(on_state_msg), queue_size=256),
+        bus.subscribe(rk.state_paced, State, gated(on_state_msg), queue_size=256),
         bus.subscribe(rk.observation, Observation, gated(on_obs), queue_size=256),
         bus.subscribe(rk.plan, Plan, gated(on_plan)),
         bus.subscribe(rk.disturbance, Disturbance, gated(on_disturbance)),

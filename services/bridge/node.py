@@ -59,6 +59,12 @@ Clock modes:
        only with ``lockstep_on_timeout = "hold-step"``, holds the robot and
        steps one period without a command.
     A reset ends the wait at once and starts again at 1 with the new episode.
+
+Every State goes on ``state``; the paced stream ``state/paced`` carries the same
+States at the control period (in realtime the first of each ``control_period`` of sim
+time, in lock-step every one), for the services that work at the control rate: the
+observer, the injector and a follower receive a quarter of the States of a 100 Hz
+bridge, the controller all of them (it plans from the newest).
 """
 
 from __future__ import annotations
@@ -111,7 +117,8 @@ class BridgeConfig(BaseModel):
         clock: ``realtime`` or ``lockstep``.
         state_rate: realtime State rate (and sim step per tick = 1 / rate), Hz.
         command_timeout: realtime: a command older than this holds the robot, s wall.
-        control_period: lockstep: sim time stepped per command, s.
+        control_period: sim time per command in lockstep, and the period of the paced
+            stream (``state/paced``), s.
         lockstep_wait: lockstep: wall time waited for a command before acting, s.
         lockstep_on_timeout: lockstep: ``republish`` the State (default) or
             ``hold-step`` (hold and step one period without a command).
@@ -134,7 +141,10 @@ class BridgeConfig(BaseModel):
         description="realtime: hold the robot when the newest command is older, s",
     )
     control_period: float = Field(
-        default=0.04, gt=0.0, le=10.0, description="lockstep: sim time per command, s"
+        default=0.04,
+        gt=0.0,
+        le=10.0,
+        description="lockstep: sim time per command; the paced State stream's period, s",
     )
     lockstep_wait: float = Field(
         default=2.0,
@@ -240,6 +250,8 @@ class BridgeNode(Service):
         self._cmd: Command | None = None
         self._cmd_received = 0.0
         self._state_pub: Publisher[State] | None = None
+        self._paced_pub: Publisher[State] | None = None
+        self._paced_at: tuple[int, int] = (0, -1)  # (episode, control period) last paced
         self._applied_pub: Publisher[Disturbance] | None = None
         self._thread: threading.Thread | None = None
         self.holding = True
@@ -347,6 +359,7 @@ class BridgeNode(Service):
         """Declare the State publisher, the Command/Disturbance subscriptions, the reset
         queryable; make the autostart reset; start the clock thread."""
         self._state_pub = self.bus.publisher(self.keys.state, State, control=True)
+        self._paced_pub = self.bus.publisher(self.keys.state_paced, State, control=True)
         # the handler only stores the command and wakes the clock thread: on the
         # transport's thread, one thread hand-off less per control step
         self.bus.subscribe(self.keys.cmd, Command, self._on_command, on_transport_thread=True)
@@ -559,20 +572,25 @@ class BridgeNode(Service):
             if problem is not None:
                 self._trip(problem)  # held before the State that shows it goes out
         self._sim_time = sim_time  # before the State is out: its command may come at once
-        self._state_pub.put(
-            State(
-                seq=self._state_pub.next_seq(),
-                sim_time=sim_time,
-                robot=self.keys.robot,
-                scenario=self.bridge.scenario,
-                episode=self._episode,
-                qpos=qpos,
-                qvel=qvel,
-                extras={k: np.asarray(v, dtype=np.float64) for k, v in extras.items()},
-                command_latency=self.command_latency,
-            )
+        state = State(
+            seq=self._state_pub.next_seq(),
+            sim_time=sim_time,
+            robot=self.keys.robot,
+            scenario=self.bridge.scenario,
+            episode=self._episode,
+            qpos=qpos,
+            qvel=qvel,
+            extras={k: np.asarray(v, dtype=np.float64) for k, v in extras.items()},
+            command_latency=self.command_latency,
         )
+        self._state_pub.put(state)
         self.published += 1
+        # the paced stream: every State in lock-step, else the first of each control period
+        period = (self._episode, int(sim_time / self.config.control_period + 1e-6))
+        if self.config.clock == "lockstep" or period != self._paced_at:
+            assert self._paced_pub is not None
+            self._paced_pub.put(state)
+            self._paced_at = period
         return sim_time
 
     def _realtime_loop(self) -> None:

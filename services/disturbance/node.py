@@ -2,7 +2,8 @@
 
 Keys (robot namespace ``m3p2i/<robot>/``):
 
-- subscribes :class:`State` on ``state`` and :class:`Observation` on
+- subscribes :class:`State` on ``state/paced`` (the bridge's States at the control
+  period, which the observer observes too) and :class:`Observation` on
   ``observation``, only what its schedules read: a script only what its
   entries need (an empty one, for injection only, neither; latest States
   only), the scenario's own schedule (pick-place's reactive hand) every State
@@ -90,7 +91,7 @@ class DisturbanceNode(Service):
         paired = self.own is not None
         if paired or self.script.needs_state:
             self.bus.subscribe(
-                self.keys.state, State, self._on_state, latest_only=not paired, queue_size=64
+                self.keys.state_paced, State, self._on_state, latest_only=not paired, queue_size=64
             )
         if paired or self.script.needs_observation:
             self.bus.subscribe(self.keys.observation, Observation, self._on_observation)
@@ -116,7 +117,7 @@ class DisturbanceNode(Service):
         return ack
 
     def _on_state(self, state: State) -> None:
-        self._schedule(self.keys.state, state, [s.on_state for s in self.schedules])
+        self._schedule(self.keys.state_paced, state, [s.on_state for s in self.schedules])
 
     def _on_observation(self, obs: Observation) -> None:
         self._schedule(self.keys.observation, obs, [s.on_observation for s in self.schedules])

@@ -1,8 +1,9 @@
 """The observer node: State -> Observation on every state received.
 
-Subscribes :class:`State` on ``m3p2i/<robot>/state`` (latest only: a slow
-observer skips states rather than lagging) and publishes :class:`Observation`
-on ``m3p2i/<robot>/observation`` with the state's ``sim_time`` and
+Subscribes :class:`State` on ``m3p2i/<robot>/state/paced``, the bridge's States at
+the control period (latest only: a slow observer skips states rather than lagging),
+and publishes :class:`Observation` on ``m3p2i/<robot>/observation`` with the state's
+``sim_time`` and
 ``episode`` and, in ``extras``, what the planner's actions take from the
 state (push-pull: ``goal`` (2,) m; the scenario observer's ``planner_extras``).
 The observation and its thresholds are the scenario's (``Scenario.observer``).
@@ -66,24 +67,24 @@ class ObserverNode(Service):
     def setup(self) -> None:
         """Declare the Observation publisher and the State subscription."""
         self._pub = self.bus.publisher(self.keys.observation, Observation)
-        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        self.bus.subscribe(self.keys.state_paced, State, self._on_state, latest_only=True)
 
     def _on_state(self, state: State) -> None:
         if state.robot != self.keys.robot:
-            self.reject(self.keys.state, f"state of robot {state.robot!r}")
+            self.reject(self.keys.state_paced, f"state of robot {state.robot!r}")
             return
         problem = state_problem(self.scenario, state)
         if problem is not None:
-            self.reject(self.keys.state, problem)
+            self.reject(self.keys.state_paced, problem)
             return
         why = self._order.stale(state.episode, state.sim_time, state.wall_time)
         if why is not None:  # replayed or overtaken: its Observation would be out of date
-            self.reject(self.keys.state, f"a State of {why}", counter="dropped")
+            self.reject(self.keys.state_paced, f"a State of {why}", counter="dropped")
             return
         try:
             values = self.observer(state)
         except StateObservationError as exc:
-            self.reject(self.keys.state, str(exc))
+            self.reject(self.keys.state_paced, str(exc))
             return
         assert self._pub is not None
         obs = Observation(

@@ -1,8 +1,8 @@
 """Frames of a stack's episodes from the bus: what ``m3p2i up --video`` renders.
 
-:class:`StackFrames` subscribes to the robot's States and keeps one every
-``1 / fps`` s of sim time (each State a bridge publishes in lock-step, every
-fourth at 100 Hz in realtime); for each kept State a thread of its own asks
+:class:`StackFrames` subscribes to the robot's States (the paced stream, at the control
+period, unless ``fps`` asks for more) and keeps one every ``1 / fps`` s of sim time
+(each State a bridge publishes in lock-step); for each kept State a thread of its own asks
 ``controller/state`` with ``detail`` (the best sample of each alternative and
 its rollout, ``services/m3p2i/inspect.py``) and keeps the replies by sim time.
 :meth:`StackFrames.episodes` pairs every kept State with the controller's
@@ -52,9 +52,12 @@ class StackFrames:
         self._stop = threading.Event()
         self.queries = 0
         self.missed = 0
+        # the paced stream (the States at the control period) is enough up to that rate
+        paced = self.period >= float(scenario.cfg.control_period) - 1e-9
         self._sub: Subscription | None = bus.subscribe(
-            self.keys.state, State, self._on_state, queue_size=256
-        )
+            self.keys.state_paced if paced else self.keys.state, State, self._on_state,
+            queue_size=256,
+        )  # fmt: skip
         self._thread = threading.Thread(target=self._poll, name="video:controller", daemon=True)
         self._thread.start()
 

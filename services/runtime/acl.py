@@ -9,19 +9,19 @@ service uses (:func:`role_grants`, read from the services' code):
 ================  ===========================================================
 role              what it may do (keys under ``m3p2i/<robot>/``)
 ================  ===========================================================
-``bridge``        put ``state``, ``disturbance``; take ``cmd``; answer
+``bridge``        put ``state``, ``state/paced``, ``disturbance``; take ``cmd``; answer
                   ``bridge/{reset,disturbance,estop,status}``; watch the
                   controllers' liveliness
 ``m3p2i``         put ``cmd`` (the only role that may); take ``state``,
                   ``plan``, ``cmd``; answer ``controller/{state,config}``;
                   query and watch the pool's workers
-``observer``      take ``state``; put ``observation``
+``observer``      take ``state/paced``; put ``observation``
 ``aip``           take ``observation``; put ``plan``; answer ``planner/state``
 ``worker``        answer ``m3p2i/pool/<pool>/worker/*``
-``disturbance``   take ``state``, ``observation``; answer
+``disturbance``   take ``state/paced``, ``observation``; answer
                   ``disturbance/inject``; query ``bridge/disturbance`` (the
                   only role that may)
-``operator``      the CLI and ``up``'s follower: take ``state``,
+``operator``      the CLI and ``up``'s follower: take ``state``, ``state/paced``,
                   ``observation``, ``plan``, ``disturbance``, ``health/**``;
                   query the info queryables, ``bridge/{reset,estop,status}``
                   and ``disturbance/inject``; list every liveliness token
@@ -177,7 +177,7 @@ def role_grants(robot: str, pool: str = "default") -> dict[str, Grant]:
     return {
         "bridge": service(
             "bridge",
-            publishes=(rk.state, rk.disturbance),
+            publishes=(rk.state, rk.state_paced, rk.disturbance),
             subscribes=(rk.cmd,),
             answers=(rk.bridge_reset, rk.bridge_disturbance, rk.bridge_estop, rk.bridge_status),
             watches=(rk.liveliness_service("m3p2i"),),
@@ -191,7 +191,7 @@ def role_grants(robot: str, pool: str = "default") -> dict[str, Grant]:
             queries=(workers,),
             watches=(worker_tokens,),
         ),
-        "observer": service("observer", publishes=(rk.observation,), subscribes=(rk.state,)),
+        "observer": service("observer", publishes=(rk.observation,), subscribes=(rk.state_paced,)),
         "aip": service(
             "aip",
             publishes=(rk.plan,),
@@ -201,12 +201,19 @@ def role_grants(robot: str, pool: str = "default") -> dict[str, Grant]:
         "worker": service("worker", answers=(workers,), tokens=(worker_tokens,)),
         "disturbance": service(
             "disturbance",
-            subscribes=(rk.state, rk.observation),
+            subscribes=(rk.state_paced, rk.observation),
             answers=(rk.disturbance_inject,),
             queries=(rk.bridge_disturbance,),
         ),
         OPERATOR: Grant(
-            subscribes=(rk.state, rk.observation, rk.plan, rk.disturbance, rk.health_all),
+            subscribes=(
+                rk.state,
+                rk.state_paced,
+                rk.observation,
+                rk.plan,
+                rk.disturbance,
+                rk.health_all,
+            ),
             queries=(
                 rk.planner_state,
                 rk.controller_state,

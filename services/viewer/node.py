@@ -157,7 +157,7 @@ class ViewerNode(Service):
         self.mj = MjViserScene(server, self.scene.model, self.scene.data)
         self._text = server.gui.add_markdown("waiting for the first State ...")
         self._shares = server.gui.add_markdown("")
-        self.bus.subscribe(self.keys.state, State, self._on_state, latest_only=True)
+        self.bus.subscribe(self.keys.state_paced, State, self._on_state, latest_only=True)
         self.bus.subscribe(self.keys.plan, Plan, self._on_plan, latest_only=True)
         for name, target in (("viewer:scene", self._scene_loop),
                              ("viewer:controller", self._controller_loop)):  # fmt: skip
@@ -189,7 +189,7 @@ class ViewerNode(Service):
     def _on_state(self, state: State) -> None:
         problem = state_problem(self.scenario, state)
         if problem is not None:
-            self.reject(self.keys.state, problem)
+            self.reject(self.keys.state_paced, problem)
             return
         with self._lock:
             self._state = state

@@ -8,7 +8,7 @@ controller does, and with plain session puts) and sends the queries it is asked 
 
 spec: ``{"endpoint", "ca", "robot", "ctrl": [...], "seconds", "identities": [{"name",
 "config"?, "user"?, "password"?, "cert"?, "key"?, "actions": [...]}]}`` (actions:
-``command``, ``disturb``, ``reset``, ``estop``; ``listen``: count the States heard
+``command``, ``disturb``, ``reset``, ``estop``; ``listen``: count the paced States heard
 meanwhile).
 Prints one JSON line: ``{name: {"opened", "error", "sent", "heard", "<action>": [replies]}}``,
 a reply being ``ack:<ok>``, ``reset:<ok>`` or ``err:<text>``.
@@ -95,7 +95,7 @@ def main() -> int:
                 heard[name] = []
                 listeners.append(
                     sessions[name].declare_subscriber(
-                        rk.state, lambda sample, box=heard[name]: box.append(1)
+                        rk.state_paced, lambda sample, box=heard[name]: box.append(1)
                     )
                 )
         publishers = {

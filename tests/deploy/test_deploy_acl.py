@@ -243,7 +243,7 @@ def test_only_the_controller_commands_and_only_the_injector_disturbs(
             if action in ident["actions"]:  # type: ignore[operator]
                 assert out[name][action] == [], f"{name} got a reply to {action}: {out[name]}"
     # the bridge republishes its State every 0.5 s while it waits: the observer may read
-    # it, a guest may not
+    # the paced stream, a guest may not
     assert out["observer"]["heard"] > 0 and out["guest"]["heard"] == 0, out
     time.sleep(0.3)
     assert _received(bridge) == 0, "an identity without the right reached the bridge's cmd"

@@ -68,7 +68,7 @@ STATE = State(
 GOOD = {
     KEYS.cmd: Command(robot="r1", episode=1, ctrl=[0.0, 0.0, 0.0], for_sim_time=0.0),
     KEYS.bridge_disturbance: Disturbance(robot="r1", kind="stop_obstacle", target="dyn_obstacle"),
-    KEYS.state: STATE,
+    KEYS.state_paced: STATE,
     KEYS.observation: Observation(
         robot="r1", episode=1, values={"goal": 1}, extras={"goal": np.zeros(2)}
     ),
@@ -79,7 +79,7 @@ GOOD = {
 #: Valid messages the nodes must refuse by content (counted as rejected too).
 SEMANTIC = {
     KEYS.cmd: [Command(robot="r1", episode=1, ctrl=[0.0, 0.0], for_sim_time=0.0)],
-    KEYS.state: [
+    KEYS.state_paced: [
         STATE.model_copy(update={"qpos": np.zeros(4), "extras": {}}),
         STATE.model_copy(update={"qpos": np.r_[np.zeros(5), 1.0, 0, 0, 0], "qvel": np.zeros(3)}),
     ],
@@ -122,7 +122,8 @@ def test_nodes_reject_count_and_keep_working() -> None:
     try:
         listeners = {
             KEYS.cmd: [bridge],
-            KEYS.state: [observer, dist],  # not the AIP: its goal comes in the observations
+            # the paced States (not the AIP: its goal comes in the observations)
+            KEYS.state_paced: [observer, dist],
             KEYS.observation: [aip, dist],
         }
         queryables = {
@@ -134,7 +135,7 @@ def test_nodes_reject_count_and_keep_working() -> None:
         #: who refuses the content-level (valid but wrong) messages of each key
         semantic_refusers = {
             KEYS.cmd: [bridge],
-            KEYS.state: [observer],
+            KEYS.state_paced: [observer],
             KEYS.observation: [aip],
         }
         count: dict[tuple[str, str], int] = {}

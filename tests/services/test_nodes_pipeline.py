@@ -149,6 +149,7 @@ def test_aip_plans_push_pull_then_idle_success(rig: Rig) -> None:
     assert wait_for(lambda: bool(rig.observations))  # the test's own copy may trail the plan
     assert rig.observations[0].extras["goal"].tolist() == [-3.75, -3.75]
     assert aip.bus.stats.get(KEYS.state).received == 0
+    assert aip.bus.stats.get(KEYS.state_paced).received == 0
     # 1 Hz of sim time: sim time advances with the hold controller, the plan repeats
     assert wait_for(lambda: len(rig.plans) >= 2, timeout=5.0)
     assert rig.plans[1].sim_time - rig.plans[0].sim_time == pytest.approx(1.0, abs=0.05)
@@ -264,9 +265,9 @@ ON_OBS = {"on_observation": {"goal": 0}, "kind": "steal", "target": "box"}
     ("entries", "reads"),
     [
         ([], set()),
-        ([AT_TIME], {KEYS.state}),
+        ([AT_TIME], {KEYS.state_paced}),
         ([ON_OBS], {KEYS.observation}),
-        ([ON_OBS | {"random_free_place": True}], {KEYS.state, KEYS.observation}),
+        ([ON_OBS | {"random_free_place": True}], {KEYS.state_paced, KEYS.observation}),
     ],
 )
 def test_disturbance_node_subscribes_what_its_script_reads(
@@ -281,11 +282,11 @@ def test_disturbance_node_subscribes_what_its_script_reads(
         state = State(
             robot="r1", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8)
         )
-        test.publish(KEYS.state, state)
+        test.publish(KEYS.state_paced, state)
         test.publish(KEYS.observation, Observation(robot="r1", episode=1, values={"goal": 1}))
         assert wait_for(lambda: all(dist.bus.stats.get(k).received == 1 for k in reads))
         time.sleep(0.1)
-        for key in {KEYS.state, KEYS.observation} - reads:
+        for key in {KEYS.state_paced, KEYS.observation} - reads:
             assert dist.bus.stats.get(key).received == 0, key
     finally:
         dist.shutdown()

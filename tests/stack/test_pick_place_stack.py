@@ -434,8 +434,8 @@ def test_nodes_reject_and_count_malformed_pick_place_messages() -> None:
         # bridge publishes can replace a bad one before it is read, so each bad
         # message is sent again until its receiver has rejected (and counted) one
         checks = [
-            (b, KEYS.cmd, bad_cmd), (o, KEYS.state, bad_state),
-            (d, KEYS.state, bad_state), (d, KEYS.observation, bad_obs),
+            (b, KEYS.cmd, bad_cmd), (o, KEYS.state_paced, bad_state),
+            (d, KEYS.state_paced, bad_state), (d, KEYS.observation, bad_obs),
         ]  # fmt: skip
         for node, key, msg in checks:
 
