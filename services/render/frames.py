@@ -42,7 +42,13 @@ _HOWTO = (
 def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
     try:
         return mujoco.Renderer(model, height, width)
-    except (ImportError, mujoco.FatalError, RuntimeError) as exc:
+    except Exception as exc:
+        # PyOpenGL's errors (NullFunctionError without libOSMesa) derive from Exception
+        # only: what MuJoCo's GL contexts raise is an ImportError, a FatalError, a
+        # RuntimeError or one of them
+        gl_error = type(exc).__module__.startswith("OpenGL")
+        if not (gl_error or isinstance(exc, ImportError | mujoco.FatalError | RuntimeError)):
+            raise
         raise RenderingUnavailableError(_HOWTO.format(str(exc).splitlines()[0])) from None
 
 

@@ -271,6 +271,10 @@ def settings_from_args(args: argparse.Namespace) -> BusSettings:
     return load_settings(overrides=overrides)
 
 
+#: Batches the transmit queue of the control stream's priority holds per link.
+REAL_TIME_QUEUE = 16
+
+
 def to_zenoh_config(settings: BusSettings, *, mode: str | None = None) -> Any:
     """Build a ``zenoh.Config`` from the settings.
 
@@ -297,6 +301,11 @@ def to_zenoh_config(settings: BusSettings, *, mode: str | None = None) -> Any:
     put("connect/endpoints", settings.connect)
     put("listen/endpoints", settings.listen)
     put("scouting/multicast/enabled", settings.multicast_scouting)
+    # the control stream's priority (States, Commands): Zenoh queues 2 batches of it per
+    # link, and a message waits 1 ms for room before it is dropped, so a sender whose
+    # transmit thread the host holds up for a few ms loses States (a recording of a
+    # test run under full load missed one); 16 batches hold 0.16 s of a 100 Hz stream
+    put("transport/link/tx/queue/size/real_time", REAL_TIME_QUEUE)
     if settings.root_ca is not None:
         put("transport/link/tls/root_ca_certificate", str(settings.root_ca))
     if settings.cert is not None and settings.key is not None:
