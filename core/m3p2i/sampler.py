@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -120,12 +121,31 @@ class ScrambledHalton:
         used = 1
         while used < self._levels and np.any(self._radix.astype(np.float64) ** used <= top):
             used += 1
-        out = np.repeat(self._tail[used][None], n, axis=0)
-        q = np.broadcast_to(k[:, None], (n, self.d))
-        for lev in range(used):
-            out += self._tables[lev][q % self._radix + self._offset]
-            q = q // self._radix
+        out = np.empty((n, self.d))
+        _halton_points(k, used, self._tail, self._tables, self._radix, self._offset, out)
         return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _halton_points(
+    k: IntArray,
+    used: int,
+    tail: Array,
+    tables: Array,
+    radix: IntArray,
+    offset: IntArray,
+    out: Array,
+) -> None:  # pragma: no cover - compiled
+    """Point k[i], coordinate j: tail[used, j] plus one table look-up per digit group in
+    use, added in the order of the groups (``ScrambledHalton.random``)."""
+    for i in range(k.shape[0]):
+        for j in range(radix.shape[0]):
+            q = k[i]
+            acc = tail[used, j]
+            for lev in range(used):
+                acc += tables[lev, q % radix[j] + offset[j]]
+                q = q // radix[j]
+            out[i, j] = acc
 
 
 class HaltonSplineSampler:

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ...core.numerics import exp
 from ...core.types import Array, CostSpec, EnvState, Trajectory
+from . import kernels
 from .config import ArenaConfig
 from .geometry import phi_planar
 
@@ -160,15 +162,23 @@ def pull_cost(
     return out
 
 
-def dyn_obstacle_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
-    """w exp(-|p_R - p_D,pred(t)|) with p_D,pred(t) = p_D + v_D (t + 1) dt: (K, T)."""
-    if w.dyn_obs == 0 or "dyn_pos" not in env.values:
-        return np.zeros(traj.qpos.shape[:2])
+def dyn_prediction(traj: Trajectory, env: EnvState) -> Array | None:
+    """The moving obstacle after each step at constant velocity, p_D + v_D (t + 1) dt:
+    (T, 2) m; None if the environment does not know it."""
+    if "dyn_pos" not in env.values:
+        return None
     T = traj.qpos.shape[1]
     steps = (np.arange(T, dtype=np.float64) + 1.0) * traj.dt
     pos = np.asarray(env.values["dyn_pos"], dtype=np.float64)[:2]
     vel = np.asarray(env.values.get("dyn_vel", np.zeros(2)), dtype=np.float64)[:2]
-    pred = pos + steps[:, None] * vel  # (T, 2)
+    return np.asarray(pos + steps[:, None] * vel)
+
+
+def dyn_obstacle_cost(traj: Trajectory, env: EnvState, w: CostWeights) -> Array:
+    """w exp(-|p_R - p_D,pred(t)|) with p_D,pred(t) = p_D + v_D (t + 1) dt: (K, T)."""
+    pred = dyn_prediction(traj, env)
+    if w.dyn_obs == 0 or pred is None:
+        return np.zeros(traj.qpos.shape[:2])
     q = traj.qpos
     dist = _norm(q[..., ROBOT.start] - pred[:, 0], q[..., ROBOT.start + 1] - pred[:, 1])
     out: Array = w.dyn_obs * exp(-dist)
@@ -188,7 +198,21 @@ class SkillCost:
     reach: float
     lim: float
 
+    @cached_property
+    def _w(self) -> kernels.Weights:
+        return kernels.weights_of(self.weights, self.touch, self.reach, self.lim)
+
     def __call__(self, traj: Trajectory, env: EnvState) -> Array:
+        """(K, T) step costs of ``traj``, by the compiled kernel (kernels.py)."""
+        pred = dyn_prediction(traj, env)
+        w = self._w if pred is not None else self._w._replace(dyn_obs=0.0)
+        dyn = pred if pred is not None else np.zeros((traj.qpos.shape[1], 2))
+        out = np.zeros(traj.qpos.shape[:2])
+        kernels.skill(traj.qpos, traj.ctrl, self.kind == "pull", self.goal, w, dyn, out)
+        return out
+
+    def reference(self, traj: Trajectory, env: EnvState) -> Array:
+        """The same by the numpy formulas (push_cost / pull_cost + dyn_obstacle_cost)."""
         if self.kind == "push":
             task = push_cost(traj, self.goal, self.weights)
         else:

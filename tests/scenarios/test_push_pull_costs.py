@@ -137,3 +137,27 @@ def test_goal_observer():
     assert observe_goal(far, cfg) == {"goal": 1}
     q = np.array([np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)])
     assert observe_goal(goal_errors(np.array([2.0, 0.0, 0.05]), q, GOAL), cfg) == {"goal": 1}
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("kind", ["push", "pull"])
+def test_the_compiled_skill_costs_equal_the_numpy_reference(kind: str, seed: int) -> None:
+    """kernels.skill against push_cost / pull_cost + dyn_obstacle_cost on random states
+    across the arena (and outside it, for the room term), strided as the rollouts are,
+    with and without the moving obstacle: the same to 1e-9 of the cost's scale (the two
+    sum in other orders; a wrong term differs by far more)."""
+    rng = np.random.default_rng(seed)
+    K, T = 30, 7
+    q = np.empty((K, 2 * T, 5))
+    q[..., :4] = rng.uniform(-4.2, 4.2, (K, 2 * T, 4))
+    q[..., 2:4] = q[..., 0:2] + rng.normal(scale=0.4, size=(K, 2 * T, 2))  # box near
+    q[..., 4] = rng.uniform(-4.0, 4.0, (K, 2 * T))
+    ctrl = rng.uniform(-3.0, 3.0, (K, T, 3))
+    t = Trajectory(q[:, ::2], np.zeros_like(q[:, ::2]), ctrl, np.zeros((K, T, 0)),
+                   SensorLayout({}), 0.05)  # fmt: skip
+    weights = CostWeights(goal_yaw=float(rng.uniform(-1, 1)))
+    skill = build_skill(CostSpec(kind, {"goal": [3.75, -3.75]}), weights, ArenaConfig()).cost
+    for env in (EnvState(), EnvState(0.0, {"dyn_pos": np.array([1.0, 0.5]),
+                                           "dyn_vel": np.array([0.2, -0.1])})):  # fmt: skip
+        got, want = skill(t, env), skill.reference(t, env)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.abs(want).max())
