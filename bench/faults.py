@@ -28,8 +28,8 @@ follows the episode to its end and says what happened:
   once the link is back); ``recovery_s``: from the link's return to a fresh
   State of the robot driven again.
 - ``replay``: the bench re-sends what it recorded a second earlier: stale and
-  out-of-order Commands, States, Observations and Plans, and duplicates of the
-  newest Command. Every one must be refused (the services' Health counts) and
+  out-of-order Commands, States (on ``state`` and ``state/paced``), Observations and
+  Plans, and duplicates of the newest Command. Every one must be refused (the services' Health counts) and
   the episode go on.
 
 Every row needs the episode to succeed. The JSON's ``rows`` are
@@ -404,10 +404,13 @@ def _replay(run: _Run, row: FaultRow) -> None:
             "observations": bus.publisher(rk.observation, Observation),
             "plans": bus.publisher(rk.plan, Plan),
         }
+        paced = bus.publisher(rk.state_paced, State)  # the observer's stream: the same States
         time.sleep(1.0)  # the publishers' routes
         for kind, msgs in old.items():
             for msg in reversed(msgs):  # stale, and out of order
                 pubs[kind].put(msg)
+                if kind == "states":
+                    paced.put(msg)
             sent[kind] = len(msgs)
         for _ in range(REPLAYS):
             pubs["commands"].put(newest_cmd)  # duplicates of the newest command

@@ -14,6 +14,9 @@ custom element                      type     meaning
 ``m3p2i.seed``                      numeric  the seed (a reset must ask for it)
 ``m3p2i.schema_version``            numeric  the wire contract's version
 ``m3p2i.ctrl_hold``                 numeric  (nu,) command that holds the robot
+``m3p2i.control_period``            numeric  the controller's period, s: the bridge puts
+                                             the first State of each such period of sim
+                                             time on ``state/paced`` too
 ``m3p2i.extra.<name>``              numeric  a State extra that stays constant
 ``m3p2i.qpos_extra.<name>``         numeric  ``start stop``: a State extra = qpos[start:stop]
 ``m3p2i.note.<i>``                  text     what the file's world leaves out
@@ -77,7 +80,7 @@ def _section(root: ET.Element, tag: str) -> ET.Element:
     return found if found is not None else ET.SubElement(root, tag)
 
 
-def world_mjcf(wf: WorldFile, scenario: str, case: str, seed: int) -> str:
+def world_mjcf(wf: WorldFile, scenario: str, case: str, seed: int, control_period: float) -> str:
     """The MJCF text of ``wf`` with its start as keyframe :data:`START_KEY` and the custom
     elements of the module docstring."""
     root = ET.fromstring(wf.mjcf)
@@ -87,6 +90,7 @@ def world_mjcf(wf: WorldFile, scenario: str, case: str, seed: int) -> str:
     ET.SubElement(custom, "numeric", name="m3p2i.seed", data=str(seed))
     ET.SubElement(custom, "numeric", name="m3p2i.schema_version", data=str(SCHEMA_VERSION))
     ET.SubElement(custom, "numeric", name="m3p2i.ctrl_hold", data=_numbers(wf.ctrl_hold))
+    ET.SubElement(custom, "numeric", name="m3p2i.control_period", data=repr(control_period))
     for name, value in wf.constants.items():
         flat = np.asarray(value, dtype=np.float64).reshape(-1)
         ET.SubElement(custom, "numeric", name=f"m3p2i.extra.{name}", data=_numbers(flat))
@@ -123,7 +127,9 @@ def cmd_export(args: argparse.Namespace, flags: ScenarioFlags | None) -> int:
         wf = scenario.export_world(request)
     except FieldError as exc:
         raise UsageError(exc.field, exc.reason) from None
-    text = world_mjcf(wf, scenario.name, request.case, request.seed)
+    text = world_mjcf(
+        wf, scenario.name, request.case, request.seed, float(scenario.cfg.control_period)
+    )
     model = _check(text, wf)
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -52,9 +52,10 @@ RUN groupadd --system --gid 10001 m3p2i \
 # machine (index, certificate bundle, constraints) comes as secrets: files under
 # /run/secrets for this step only, neither in a layer nor in the history. Without
 # them (a machine with plain access to PyPI) PIP_CONFIG_FILE names no file and
-# pip uses its defaults. The numba-compiled numerics (core/numerics.py) are compiled
-# into NUMBA_CACHE_DIR here, so that no service compiles them at its start; the
-# service user owns the cache (numba compiles into it again on another CPU model).
+# pip uses its defaults. The numba-compiled parts (core/numerics.py, the scenarios'
+# cost kernels) are compiled into NUMBA_CACHE_DIR here, so that no service compiles
+# them at its start; the service user owns the cache (numba compiles into it again on
+# another CPU model).
 RUN --mount=type=bind,source=.,target=/src,rw \
     --mount=type=secret,id=pip_conf \
     --mount=type=secret,id=pip_cert \
@@ -66,7 +67,7 @@ RUN --mount=type=bind,source=.,target=/src,rw \
     && find /opt/venv -name __pycache__ -prune -exec rm -rf {} + \
     && m3p2i serve router --help >/dev/null \
     && mkdir -p "$NUMBA_CACHE_DIR" \
-    && python3 -c 'import m3p2i_aip.core.numerics' \
+    && python3 -c 'import m3p2i_aip.scenarios.pick_place.scenario, m3p2i_aip.scenarios.push_pull.scenario' \
     && chown -R 10001:10001 "$NUMBA_CACHE_DIR"
 
 # Default Zenoh settings; docker-compose and --env-file override them.

@@ -10,7 +10,10 @@ fields; a numpy array is the map ``{"dtype": "float64", "shape": [n], "data":
 - steps the world model that ``m3p2i export world`` writes (MJCF with the start
   as keyframe ``m3p2i.start`` and, in ``<custom>``, the scenario, case, seed,
   the holding command and how to make each State extra) in real time;
-- publishes a ``State`` on ``m3p2i/<robot>/state`` at ``--rate`` Hz;
+- publishes a ``State`` on ``m3p2i/<robot>/state`` at ``--rate`` Hz, and the first
+  State of each control period of sim time (``m3p2i.control_period``) on
+  ``m3p2i/<robot>/state/paced`` too: the stream the observer and the other services
+  at the control rate take;
 - applies the newest ``Command`` from ``m3p2i/<robot>/cmd`` (episode and robot
   checked; held when the newest is older than ``--command-timeout`` s);
 - answers ``m3p2i/<robot>/bridge/reset`` (``ResetRequest -> ResetReply``: the
@@ -80,6 +83,7 @@ class World:
         self.seed = int(self.numeric("m3p2i.seed")[0])
         self.schema_version = int(self.numeric("m3p2i.schema_version")[0])
         self.hold = self.numeric("m3p2i.ctrl_hold")
+        self.control_period = self.numeric("m3p2i.control_period")[0]
         self.constants: dict[str, list[float]] = {}
         self.qpos_slices: dict[str, tuple[int, int]] = {}
         for i in range(m.nnumeric):
@@ -141,6 +145,7 @@ class Bridge:
         self.cmd: dict[str, Any] | None = None  # {"ctrl", "for_sim_time", "received"}
         self.applied: dict[str, Any] | None = None
         self.latency: float | None = None
+        self.paced_at = (0, -1)  # (episode, control period) of the last paced State
         self.estopped = False
         self.stop = threading.Event()
         self.counts = {"states": 0, "commands": 0, "refused": 0}
@@ -240,8 +245,9 @@ class Bridge:
         query.reply(query.key_expr, msgpack.packb(reply, use_bin_type=True))
 
     # -- the clock: step, publish, at the rate --------------------------------------------
-    def tick(self) -> bytes | None:
-        """One period: apply the newest fresh command (or hold), step, make the State."""
+    def tick(self) -> tuple[bytes, bool] | None:
+        """One period: apply the newest fresh command (or hold), step, make the State;
+        whether it is the first of its control period (for ``state/paced``)."""
         period = 1.0 / self.rate
         w = self.world
         with self.lock:
@@ -270,11 +276,14 @@ class Bridge:
             }
             self.seq += 1
             self.counts["states"] += 1
-        return msgpack.packb(state, use_bin_type=True)
+            period = (self.episode, int(w.data.time / w.control_period + 1e-6))
+            paced, self.paced_at = period != self.paced_at, period
+        return msgpack.packb(state, use_bin_type=True), paced
 
     def run(self, session: zenoh.Session, service_id: str) -> None:
         prefix = f"m3p2i/{self.robot}"
         publisher = session.declare_publisher(f"{prefix}/state")
+        paced = session.declare_publisher(f"{prefix}/state/paced")
         subs: list[Any] = [
             session.declare_subscriber(f"{prefix}/cmd", self.on_command),
             session.declare_queryable(f"{prefix}/bridge/reset", self.on_reset),
@@ -287,9 +296,11 @@ class Bridge:
         next_tick = time.monotonic()
         try:
             while not self.stop.is_set():
-                payload = self.tick()
-                if payload is not None:
-                    publisher.put(payload)
+                tick = self.tick()
+                if tick is not None:
+                    publisher.put(tick[0])
+                    if tick[1]:
+                        paced.put(tick[0])
                 next_tick += period
                 delay = next_tick - time.monotonic()
                 if delay < -period:  # fell behind: do not try to catch up
@@ -301,6 +312,7 @@ class Bridge:
             for entity in subs:
                 entity.undeclare()
             publisher.undeclare()
+            paced.undeclare()
             log.info("stopped: %s", self.counts)
 
 
