@@ -29,8 +29,8 @@ follows the episode to its end and says what happened:
   State of the robot driven again.
 - ``replay``: the bench re-sends what it recorded a second earlier: stale and
   out-of-order Commands, States (on ``state`` and ``state/paced``), Observations and
-  Plans, and duplicates of the newest Command. Every one must be refused (the services' Health counts) and
-  the episode go on.
+  Plans, and duplicates of the newest Command. Every one must be refused (the
+  services' Health counts) and the episode go on.
 
 Every row needs the episode to succeed. The JSON's ``rows`` are
 :class:`FaultRow`; :func:`render_markdown` makes ``docs/reliability.md``.
