@@ -48,7 +48,7 @@ class Weights(NamedTuple):
 def weights_of(w: Any, touch: float, reach: float, lim: float) -> Weights:
     """The :class:`Weights` of a ``costs.CostWeights`` and a skill's geometry."""
     names = Weights._fields[:-3]
-    return Weights(*(float(getattr(w, n)) for n in names), touch, reach, lim)
+    return Weights._make([*(float(getattr(w, n)) for n in names), touch, reach, lim])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -60,7 +60,7 @@ def _room_1d(p: float, u: float, lim: float) -> float:  # pragma: no cover - com
 _A1 = numba.types.Array(numba.float64, 1, "A", readonly=True)
 _A2 = numba.types.Array(numba.float64, 2, "A", readonly=True)
 _A3 = numba.types.Array(numba.float64, 3, "A", readonly=True)
-_W = numba.typeof(Weights(*(0.0 for _ in Weights._fields)))
+_W = numba.typeof(Weights._make(0.0 for _ in Weights._fields))
 _SIG = numba.void(_A3, _A3, numba.boolean, _A1, _W, _A2, numba.float64[:, :])
 
 

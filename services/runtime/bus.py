@@ -34,7 +34,7 @@ from pydantic import BaseModel
 from ...schemas.codec import DEFAULT_MAX_PAYLOAD, DecodeError, decode, encode
 from ...schemas.jsonform import JSON, MSGPACK, decode_json, encode_json, is_json_encoding
 from ...schemas.keys import validate_key_expr
-from .dispatch import BusStats, EndpointStats, Mailbox, Worker, should_log
+from .dispatch import BusStats, EndpointStats, Mailbox, Worker
 from .json_reply import parse_parameters, request_of, wants_json
 
 __all__ = [
@@ -368,7 +368,7 @@ class PendingReplies(Generic[Rep]):
                 value = decode(raw.payload, self.model, max_payload=self._max_payload)
         except DecodeError as exc:
             n = self._stats.add(self.key_expr, "rejected")
-            if should_log(n):
+            if self._stats.should_log(self.key_expr, "rejected", n):
                 _log.warning(
                     "query %s: rejected reply from %s (%d so far): %s",
                     self.key_expr,
@@ -486,7 +486,7 @@ class Bus(ABC):
                 handler(msg)
             except Exception:
                 n = self.stats.add(key_expr, "handler_errors")
-                if should_log(n):
+                if self.stats.should_log(key_expr, "handler_errors", n):
                     _log.exception("%s: handler of %s failed (%d so far)", self.name, key, n)
 
         if on_transport_thread:
@@ -562,7 +562,7 @@ class Bus(ABC):
                 handler(*item)
             except Exception:
                 n = self.stats.add(key_expr, "handler_errors")
-                if should_log(n):
+                if self.stats.should_log(key_expr, "handler_errors", n):
                     _log.exception("%s: %s handler of %s failed (%d)", self.name, kind,
                                    item[0], n)  # fmt: skip
 
@@ -641,14 +641,14 @@ class Bus(ABC):
                 payload = encode_json(reply) if as_json else encode(reply)
             except RequestRefusedError as exc:
                 n = self.stats.add(key, "rejected")
-                if should_log(n):
+                if self.stats.should_log(key, "rejected", n):
                     _log.warning("%s: refused a request on %s (%d so far): %s", self.name, key,
                                  n, exc)  # fmt: skip
                 query.fail(str(exc))
                 return
             except Exception as exc:
                 n = self.stats.add(key, "handler_errors")
-                if should_log(n):
+                if self.stats.should_log(key, "handler_errors", n):
                     _log.exception("%s: queryable %s failed (%d so far)", self.name, key, n)
                 query.fail(f"queryable {key}: {type(exc).__name__}: {exc}")
                 return
@@ -796,7 +796,7 @@ class Bus(ABC):
 
     def _reject(self, stat_key: str, key: str, exc: DecodeError) -> None:
         n = self.stats.add(stat_key, "rejected")
-        if should_log(n):
+        if self.stats.should_log(stat_key, "rejected", n):
             _log.warning("%s: rejected payload on %s (%d so far): %s", self.name, key, n, exc)
 
     def _track(self, handle: H) -> H:

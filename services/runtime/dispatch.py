@@ -13,22 +13,41 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import asdict, dataclass
 from typing import Generic, TypeVar
 
-__all__ = ["BusStats", "EndpointStats", "Mailbox", "Worker", "should_log"]
+__all__ = ["BusStats", "EndpointStats", "LogLimit", "Mailbox", "Worker"]
 
 T = TypeVar("T")
 _log = logging.getLogger("m3p2i.bus")
 
 
-def should_log(count: int) -> bool:
-    """Rate limit for repeated warnings: log the 1st, 10th, 100th, ... and every 1000th."""
-    return count in (1, 10, 100) or count % 1000 == 0
+class LogLimit:
+    """Rate limit for a repeated warning, per cause: its first time, then at most one line
+    every ``every_s`` seconds however fast it repeats (a broken sensor at 100 Hz, a
+    flood of bad payloads); the counts go on in the stats and in Health."""
+
+    def __init__(self, every_s: float = 60.0, clock: Callable[[], float] = time.monotonic) -> None:
+        self.every_s = every_s
+        self._clock = clock  # seconds
+        self._lock = threading.Lock()
+        self._last: dict[Hashable, tuple[float, int]] = {}  # cause -> (logged at, count)
+
+    def due(self, cause: Hashable, count: int) -> tuple[int, float] | None:
+        """Whether to log ``cause`` at its ``count``-th time: None if not, else (how many
+        came since the line before, the seconds since it); ``(count, inf)`` the first time."""
+        now = self._clock()
+        with self._lock:
+            at, then = self._last.get(cause, (-math.inf, 0))
+            if now - at < self.every_s:
+                return None
+            self._last[cause] = (now, count)
+        return count - then, now - at
 
 
 @dataclass
@@ -56,6 +75,12 @@ class BusStats:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._stats: dict[str, EndpointStats] = {}
+        self._log_limit = LogLimit()
+
+    def should_log(self, key: str, field: str, count: int) -> bool:
+        """Whether the ``count``-th event of ``field`` on ``key`` is to be logged
+        (:class:`LogLimit`: the first, then at most one a minute)."""
+        return self._log_limit.due((key, field), count) is not None
 
     def add(self, key: str, field: str, n: int = 1) -> int:
         """Add ``n`` to counter ``field`` of ``key``; return the new value."""

@@ -25,6 +25,7 @@ from ...schemas.messages import Health
 from .bus import Bus, Publisher, Token
 from .config import BusSettings
 from .connect import open_bus
+from .dispatch import LogLimit
 
 __all__ = ["Service", "ServiceConflictError", "ServiceLogger", "configure_logging"]
 
@@ -96,6 +97,7 @@ class Service:
         self._started = False
         self._stopped = False
         self._refusals: dict[tuple[str, str], int] = {}
+        self.refusal_log = LogLimit()  # how often reject() logs one cause
         self._refusals_lock = threading.Lock()
 
     @classmethod
@@ -125,10 +127,11 @@ class Service:
     # -- refused input ---------------------------------------------------------------
     def reject(self, key: str, reason: str, *, counter: str = "rejected") -> int:
         """Count a refused message on ``key`` (the ``counter`` of Health's counters) and
-        log why: the first time a cause appears, then at its 10th, 100th, 1000th, ...
-        (a cause is the reason with its numbers left out; past :data:`MAX_CAUSES` of
-        them, as a sender's made-up names would make, the new ones count and log as one,
-        ``(other causes)``). Returns the cause's count."""
+        log why: the first time a cause appears, then at most once a minute with the
+        count since the line before, however fast a broken sender repeats it
+        (:class:`~.dispatch.LogLimit`) (a cause is the reason with its numbers left out;
+        past :data:`MAX_CAUSES` of them, as a sender's made-up names would make, the new
+        ones count and log as one, ``(other causes)``). Returns the cause's count."""
         self.bus.stats.add(key, counter)
         cause = re.sub(r"[-+]?\d[\d.e+-]*", "#", reason)[:120]
         with self._refusals_lock:
@@ -136,8 +139,14 @@ class Service:
                 cause = "(other causes)"
             n = self._refusals.get((key, cause), 0) + 1
             self._refusals[(key, cause)] = n
-        if n in (1, 10, 100) or n % 1000 == 0:
-            self.log.warning("refused a message on %s (%d of this kind): %s", key, n, reason)
+        due = self.refusal_log.due((key, cause), n)
+        if due is not None and n == 1:
+            self.log.warning("refused a message on %s (1 of this kind): %s", key, reason)
+        elif due is not None:
+            self.log.warning(
+                "refused a message on %s (%d of this kind, %d in the last %.0f s): %s",
+                key, n, due[0], due[1], reason,
+            )  # fmt: skip
         return n
 
     def refusals(self) -> dict[str, int]:

@@ -110,3 +110,33 @@ def test_sigterm_stops_run_forever_cleanly() -> None:
     assert proc.returncode == 0
     assert "received SIGTERM" in err
     assert "[sig/0] stopped" in err
+
+
+def test_a_repeated_refusal_logs_once_a_minute_and_counts_every_one(caplog) -> None:
+    """A broken sender (a NaN sensor at 100 Hz) repeats one cause: its first refusal is
+    logged, then at most one line a minute with the count since, while Health counts
+    every one."""
+    import logging
+
+    from m3p2i_aip.services.runtime.dispatch import LogLimit
+
+    now = [10_000]  # in hundredths of a second, exact
+    node = Service(MemoryNetwork().bus("n"), "observer", robot="r1", health_period=0,
+                   owns_bus=True)  # fmt: skip
+    node.refusal_log = LogLimit(60.0, clock=lambda: now[0] / 100)
+    key = node.keys.state
+    with caplog.at_level(logging.WARNING):
+        for i in range(5000):
+            node.reject(key, f"qpos[{i % 9}] is nan")
+            now[0] += 1  # 100 Hz for 50 s
+    lines = [r for r in caplog.records if "refused a message" in r.getMessage()]
+    assert len(lines) == 1 and "(1 of this kind)" in lines[0].getMessage()
+    assert node.bus.stats.get(key).rejected == 5000
+    assert node.refusals() == {f"{key}: qpos[#] is nan": 5000}
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        for i in range(2000):  # 20 s more: one line at the minute, with the count since
+            node.reject(key, f"qpos[{i % 9}] is nan")
+            now[0] += 1
+    lines = [r.getMessage() for r in caplog.records if "refused a message" in r.getMessage()]
+    assert len(lines) == 1 and "6001 of this kind, 6000 in the last 60 s" in lines[0]
