@@ -65,7 +65,13 @@ def weighted_rows(w: Array, rows: Array) -> Array:
     return np.asarray((np.asarray(w)[:, None] * flat).sum(axis=0).reshape(rows.shape[1:]))
 
 
-@numba.njit(cache=True, nogil=True)
+_F2 = numba.float64[:, :]
+_F3 = numba.float64[:, :, :]
+
+
+# signatures given, so that they compile (or load from the cache) at import, not at the
+# first iteration
+@numba.njit(numba.void(_F2, _F3, _F3), cache=True, nogil=True)
 def _spline_product(basis: Array, knots: Array, out: Array) -> None:  # pragma: no cover
     for k in range(knots.shape[0]):
         for t in range(basis.shape[0]):

@@ -91,7 +91,9 @@ class ScrambledHalton:
             [rng.permutation(b).astype(np.int64) for _ in range(digit_count(b))] for b in self.bases
         ]
         group = [max(1, int(math.log(table_size) / math.log(b) + 1e-9)) for b in self.bases]
-        self._radix: IntArray = np.array([b**m for b, m in zip(self.bases, group, strict=True)])
+        self._radix: IntArray = np.array(
+            [b**m for b, m in zip(self.bases, group, strict=True)], dtype=np.int64
+        )
         levels = max(math.ceil(digit_count(b) / m) for b, m in zip(self.bases, group, strict=True))
         width = int(self._radix.max())
         tables = np.zeros((levels, d, width))
@@ -126,7 +128,11 @@ class ScrambledHalton:
         return out
 
 
-@numba.njit(cache=True, nogil=True)
+_I1 = numba.int64[:]
+_F2 = numba.float64[:, :]
+
+
+@numba.njit(numba.void(_I1, numba.intp, _F2, _F2, _I1, _I1, _F2), cache=True, nogil=True)
 def _halton_points(
     k: IntArray,
     used: int,
