@@ -34,7 +34,7 @@ import numpy as np
 
 from ..core.m3p2i.controller import M3P2I
 from ..core.scenario import Scenario, state_message
-from ..scenarios.registry import get_scenario
+from ..scenarios.registry import DEFAULT_SCENARIO, get_scenario
 from ..schemas.keys import worker_key
 from ..schemas.messages import RolloutGroup, RolloutRequest, RolloutResult
 from ..services.m3p2i.node import scenario_spec
@@ -191,7 +191,7 @@ def measure_pool_throughput(workers: int = 2, seconds: float = 3.0) -> dict[str,
         raise ValueError("workers must be >= 1")
     if seconds <= 0:
         raise ValueError("seconds must be > 0")
-    scenario = get_scenario("push-pull")
+    scenario = get_scenario(DEFAULT_SCENARIO)
     prob = _problem(scenario)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     counts = sorted({1, workers})

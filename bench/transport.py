@@ -38,7 +38,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ..scenarios.registry import get_scenario
+from ..core.scenario import state_message
+from ..scenarios.registry import DEFAULT_SCENARIO, get_scenario
 from ..schemas.messages import (
     Command,
     ControllerState,
@@ -58,13 +59,20 @@ from .progress import Progress
 Topology = Literal["router", "peer"]
 TOPOLOGIES: tuple[Topology, ...] = ("router", "peer")
 
+
+def _start_state() -> State:
+    """The default scenario's first State of its default case (its sizes and extras)."""
+    scenario = get_scenario(DEFAULT_SCENARIO)
+    request = ResetRequest(scenario=scenario.name, case=scenario.default_case)
+    return state_message(scenario.new_world(request).read(), scenario.name, robot="robot0")
+
+
 SAMPLES = {
-    "state": lambda: State(
-        robot="robot0", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8),
-        extras={"goal": np.zeros(2), "box_pose": np.zeros(7), "dyn_pos": np.zeros(2),
-                "dyn_vel": np.zeros(2)},
+    "state": lambda: _start_state(),
+    "command": lambda: Command(
+        robot="robot0", episode=1, ctrl=get_scenario(DEFAULT_SCENARIO).hold_command(None),
+        for_sim_time=0.0,
     ),
-    "command": lambda: Command(robot="robot0", episode=1, ctrl=np.zeros(3), for_sim_time=0.0),
     "observation": lambda: Observation(
         robot="robot0", episode=1, values={"goal": 1}, extras={"goal": np.zeros(2)}
     ),
@@ -123,9 +131,10 @@ def publish_main(argv: list[str]) -> int:
         pub: Publisher[Message] = bus.publisher(f"m3p2i/bench/{a.kind}", MODELS[a.kind])
         time.sleep(1.0)  # let the subscriber's interest (and a direct peer link) propagate
         period = 1.0 / a.rate
+        sample = SAMPLES[a.kind]()
         nxt = time.perf_counter()
         for _ in range(a.count):
-            msg = SAMPLES[a.kind]().model_copy(update={"wall_time": time.time()})
+            msg = sample.model_copy(update={"wall_time": time.time()})
             pub.put(msg)
             nxt += period
             time.sleep(max(0.0, nxt - time.perf_counter()))
@@ -238,7 +247,7 @@ def _stack_episode(seed: int, case: str) -> dict[str, Any]:
     """One lock-step episode on a fresh stack: its hops, iteration times and rate."""
     from .stack_runner import StackRunner
 
-    runner = StackRunner(get_scenario("push-pull"), 60.0)
+    runner = StackRunner(get_scenario(DEFAULT_SCENARIO), 60.0)
     rk = runner.rk
     recv_state: dict[float, float] = {}
     obs_hop: list[float] = []
@@ -303,7 +312,7 @@ def _inprocess_episode(seed: int, case: str) -> dict[str, Any]:
     from ..services.loop import run_episode
     from ..services.plan_sources import AipSource
 
-    scenario = get_scenario("push-pull")
+    scenario = get_scenario(DEFAULT_SCENARIO)
     request = ResetRequest(scenario=scenario.name, case=case, seed=seed)
     t0 = time.perf_counter()
     ref = run_episode(scenario, request, AipSource(scenario), seed=seed, timeout=60.0)

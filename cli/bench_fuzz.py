@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..scenarios.registry import DEFAULT_SCENARIO
 from .errors import UsageError
 from .output import write_json
 from .scenario_args import known_scenario
@@ -19,7 +20,7 @@ def add_fuzz_bench_args(bsub: Any) -> None:
     fz = bsub.add_parser(
         "fuzz", help="malformed payloads into every key of a running realtime stack, counted"
     )
-    fz.add_argument("--scenario", default="push-pull")
+    fz.add_argument("--scenario", default=DEFAULT_SCENARIO)
     fz.add_argument("--case", default=None, help="the scenario's case (default its default)")
     fz.add_argument("--payloads", type=int, default=10_000, help="payloads to send (all keys)")
     fz.add_argument("--seed", type=int, default=0, help="the payloads' and first episode's seed")

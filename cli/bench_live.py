@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.scenario import FieldError
+from ..scenarios.registry import DEFAULT_SCENARIO
 from .errors import UsageError
 from .output import write_json
 from .scenario_args import known_scenario
@@ -24,7 +25,7 @@ def add_live_bench_args(bsub: Any) -> None:
     from ..bench.faults import FAULTS
 
     fa = bsub.add_parser("faults", help="inject faults into running realtime episodes")
-    fa.add_argument("--scenario", default="push-pull")
+    fa.add_argument("--scenario", default=DEFAULT_SCENARIO)
     fa.add_argument("--case", default=None, help="the scenario's case (default its default)")
     fa.add_argument("--seed", type=int, default=0)
     fa.add_argument(
@@ -42,7 +43,7 @@ def add_live_bench_args(bsub: Any) -> None:
         "--from-json", type=Path, help="only render --markdown from this earlier --json"
     )
     rt = bsub.add_parser("realtime", help="realtime episodes over the stack vs in process")
-    rt.add_argument("--scenario", default="push-pull")
+    rt.add_argument("--scenario", default=DEFAULT_SCENARIO)
     rt.add_argument(
         "--cases", default=None,
         help="comma list of cases, each CASE or CASE:OPTION=VALUE+... (e.g. reactive:stick=true;"
@@ -56,7 +57,7 @@ def add_live_bench_args(bsub: Any) -> None:
     )  # fmt: skip
     rt.add_argument("--json", type=Path, help="write the rows here")
     so = bsub.add_parser("soak", help="realtime episodes back to back: losses, rates, memory")
-    so.add_argument("--scenario", default="push-pull")
+    so.add_argument("--scenario", default=DEFAULT_SCENARIO)
     so.add_argument("--case", default=None, help="the scenario's case (default its default)")
     so.add_argument("--minutes", type=float, default=10.0)
     so.add_argument("--seed", type=int, default=0, help="seed of the first episode")

@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ..scenarios.registry import DEFAULT_SCENARIO
 from .errors import UsageError
 from .output import write_json
 from .scenario_args import known_scenario
@@ -34,7 +35,7 @@ def add_peer_bench_args(bsub: Any, speed: argparse.ArgumentParser) -> None:
     pq = bsub.add_parser(
         "peers-quality", help="pytorch-mppi against ours at equal samples per second, episodes"
     )
-    pq.add_argument("--scenario", default="push-pull")
+    pq.add_argument("--scenario", default=DEFAULT_SCENARIO)
     pq.add_argument("--case", default=None, help="the scenario's case (default its default)")
     pq.add_argument("--skill", default="push", help="the fixed plan pytorch-mppi optimises")
     pq.add_argument("--trials", type=int, default=10)

@@ -18,7 +18,12 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from ..core.scenario import Scenario
-from ..scenarios.registry import ScenarioLoadError, scenario_names
+from ..scenarios.registry import (
+    DEFAULT_SCENARIO,
+    PAPER_TABLES,
+    ScenarioLoadError,
+    scenario_names,
+)
 from .bench_live import LIVE_BENCHES
 from .errors import UsageError
 from .flags import join_negative_values
@@ -26,9 +31,6 @@ from .introspect import COMMANDS as INTROSPECT_COMMANDS
 from .introspect import cmd_introspect
 from .output import write_json
 from .scenario_args import ScenarioFlags, add_scenario_flags, configured, known_scenario
-
-#: ``bench table1`` / ``table2``: the paper's tables, each a scenario's.
-PAPER_TABLES = {"table1": "push-pull", "table2": "pick-place"}
 
 
 def _scenario_at(argv: Sequence[str], index: int) -> Scenario | None:
@@ -105,7 +107,7 @@ def _parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser, ScenarioFlags
     if which == "table":
         flags = tflags
     sp = bsub.add_parser("speed", help="controller rate against the physical limit")
-    sp.add_argument("--scenario", default="push-pull", help="|".join(scenario_names()))
+    sp.add_argument("--scenario", default=DEFAULT_SCENARIO, help="|".join(scenario_names()))
     sp.add_argument("--json", type=Path)
     sp.add_argument("--iterations", type=int, default=100)
     sp.add_argument("--threads", type=int, default=None)

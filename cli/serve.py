@@ -18,6 +18,7 @@ import os
 from collections.abc import Mapping, Sequence
 
 from ..core.scenario import FieldError
+from ..scenarios.registry import DEFAULT_SCENARIO
 from ..services.manifest import ROUTER, Inputs, NodeSpec, node_spec, service_names
 from ..services.runtime.config import ENV_PREFIX
 from .errors import UsageError
@@ -61,7 +62,7 @@ def _scenario_name(argv: Sequence[str], env: Mapping[str, str]) -> str:
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--scenario")
     ns, _ = pre.parse_known_args(list(argv))
-    return str(ns.scenario or env.get(ENV_PREFIX + "SCENARIO") or "push-pull")
+    return str(ns.scenario or env.get(ENV_PREFIX + "SCENARIO") or DEFAULT_SCENARIO)
 
 
 def serve_parser(

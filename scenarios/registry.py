@@ -21,8 +21,10 @@ from ..core.scenario import Scenario
 
 __all__ = [
     "BUILTIN",
+    "DEFAULT_SCENARIO",
     "ENTRY_POINT_GROUP",
     "ENV_VAR",
+    "PAPER_TABLES",
     "ScenarioLoadError",
     "UnknownScenarioError",
     "get_scenario",
@@ -33,6 +35,10 @@ BUILTIN: dict[str, str] = {
     "push-pull": "m3p2i_aip.scenarios.push_pull.scenario:PushPullScenario",
     "pick-place": "m3p2i_aip.scenarios.pick_place.scenario:PickPlaceScenario",
 }
+#: The scenario a command runs when none is named (the paper's first task).
+DEFAULT_SCENARIO = "push-pull"
+#: ``bench table1`` / ``table2``: the paper's tables, each a scenario's.
+PAPER_TABLES = {"table1": "push-pull", "table2": "pick-place"}
 ENTRY_POINT_GROUP = "m3p2i.scenarios"
 ENV_VAR = "M3P2I_SCENARIOS"
 

@@ -24,6 +24,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, ValidationError, field_validator
 
 from ..core.scenario import FieldError, Scenario
+from ..scenarios.registry import DEFAULT_SCENARIO
 from ..schemas.keys import validate_name
 from ..schemas.messages import Name, ResetRequest
 from .aip.node import AipConfig, AipNode
@@ -58,7 +59,7 @@ __all__ = [
 ]
 
 ROUTER = "router"
-_SCENARIO = Field(default="push-pull", description="scenario name (see `m3p2i run --help`)")
+_SCENARIO = Field(default=DEFAULT_SCENARIO, description="scenario name (see `m3p2i run --help`)")
 
 
 class BridgeOptions(BridgeConfig):
