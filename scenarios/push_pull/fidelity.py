@@ -27,7 +27,7 @@ from ...core.m3p2i.evaluate import LocalEvaluator
 from ...core.m3p2i.rollout import RolloutBackend, get_state, state_from, state_slices
 from ...core.types import Array, CostFn, EnvState, Trajectory
 from .cases import Start
-from .model import build_mjcf
+from .model import build_spec
 from .scenario import PushPullScenario
 from .world import PushPullWorld, world_to_rollout
 
@@ -83,9 +83,13 @@ def _world_qpos(world: PushPullWorld, controls: Array) -> Array:
     return out
 
 
-def _model_qpos(xml: str, world: PushPullWorld, controls: Array) -> Array:
-    """Rollouts of controls (M, T, nu) in the model ``xml``: qpos (M, T, nq)."""
-    m = mujoco.MjModel.from_xml_string(xml)
+def _model_qpos(model: mujoco.MjSpec | str, world: PushPullWorld, controls: Array) -> Array:
+    """Rollouts of controls (M, T, nu) in ``model`` (a spec or MJCF text): qpos (M, T, nq)."""
+    m = (
+        model.compile()
+        if isinstance(model, mujoco.MjSpec)
+        else mujoco.MjModel.from_xml_string(model)
+    )
     q, v = world.rollout_qpos_qvel()
     s0 = state_from(m, mujoco.MjData(m), q, v, world.time)
     with RolloutBackend(m, controls.shape[1], 0.05, controls.shape[0], 2) as b:
@@ -118,14 +122,14 @@ def _discounted_costs(
 
 
 def compare(
-    candidates: Mapping[str, str],
+    candidates: Mapping[str, mujoco.MjSpec | str],
     states: Mapping[str, Start] = STATES,
     scenario: PushPullScenario | None = None,
     warmup: int = 6,
     stride: int = 2,
     seed: int = 1,
 ) -> list[FidelityRow]:
-    """One row per state and candidate (name -> rollout-model MJCF text)."""
+    """One row per state and candidate (name -> rollout-model spec or MJCF text)."""
     sc = scenario or PushPullScenario()
     cc = sc.cfg.controller
     disc: Array = cc.gamma ** np.arange(cc.horizon, dtype=np.float64)
@@ -184,7 +188,7 @@ def compare(
 def main() -> None:
     """Print the table for the current rollout model."""
     sc = PushPullScenario()
-    for r in compare({"rollout": build_mjcf(sc.cfg.arena, "rollout")}, scenario=sc):
+    for r in compare({"rollout": build_spec(sc.cfg.arena, "rollout")}, scenario=sc):
         print(
             f"{r.state:9s} {r.model}: box {r.box_error_mean:.3f} (p90 {r.box_error_p90:.3f}) m, "
             f"robot {r.robot_error_mean:.3f} m, cost rank corr {r.cost_rank_corr:.3f}"

@@ -1,4 +1,4 @@
-"""MJCF builders for the push-pull world and its coarser rollout model.
+"""The push-pull world and its coarser rollout model, built with ``mujoco.MjSpec``.
 
 The world model is faithful: a free-jointed box resting on the floor with
 friction, thick walls, a fine timestep. The rollout model is
@@ -36,14 +36,20 @@ from __future__ import annotations
 
 from typing import Literal
 
+import mujoco
+
 from .config import ArenaConfig
+
+__all__ = ["Variant", "build_mjcf", "build_spec"]
 
 Variant = Literal["world", "rollout"]
 
-_ROBOT_GROUP = 'contype="2" conaffinity="2"'
-_SOLID = 'contype="3" conaffinity="3"'
-# Rollout model: no geom collides by type/affinity; the pairs below are all.
-_R_NONE = 'contype="0" conaffinity="0"'
+_G = mujoco.mjtGeom
+#: (contype, conaffinity) of each group. The rollout model's geoms collide by no
+#: type/affinity: its pairs below are all its contacts.
+_ROBOT_GROUP = (2, 2)
+_SOLID = (3, 3)
+_NONE = (0, 0)
 _R_WALLS = ("wall_px", "wall_nx", "wall_py", "wall_ny")
 _R_CORNERS = tuple(f"box_corner{i}" for i in range(4))
 # A box against a wall makes two sphere-plane contacts (its corner spheres)
@@ -56,179 +62,202 @@ _R_PAIRS: tuple[tuple[str, str], ...] = (
     *(("robot", w) for w in _R_WALLS),
     *((c, w) for c in _R_CORNERS for w in _R_WALLS),
 )
+_SOLREF = [0.02, 1.0]
+_SOLIMP = (0.95, 0.99, 0.001)  # width and power stay MuJoCo's defaults
+_HALF_PI = 1.5707963  # the walls' turn, rad (as the MJCF of the first models wrote it)
 
 
-def _walls(c: ArenaConfig) -> str:
-    t = c.wall_thickness
-    h = c.wall_height
+def _rounded(x: float, digits: int) -> float:
+    """``x`` as ``digits`` decimals (the values the models were tuned with)."""
+    return float(f"{x:.{digits}f}")
+
+
+def _geom(
+    body: mujoco.MjsBody, name: str, kind: mujoco.mjtGeom, bits: tuple[int, int], **attrs: object
+) -> mujoco.MjsGeom:
+    geom = body.add_geom(name=name, type=kind, **attrs)
+    geom.contype, geom.conaffinity = bits
+    return geom
+
+
+def _site(body: mujoco.MjsBody, name: str, **attrs: object) -> None:
+    site = body.add_site(name=name, **attrs)
+    site.size[0] = 0.01
+
+
+def _walls(wb: mujoco.MjsBody, c: ArenaConfig) -> None:
+    """The world model's walls: four thick boxes."""
+    t, h = c.wall_thickness, c.wall_height
     off = c.wall_inner + t / 2
     span = c.wall_inner + t
-    parts = []
     for name, pos, size in (
-        ("wall_px", (off, 0), (t / 2, span)),
-        ("wall_nx", (-off, 0), (t / 2, span)),
-        ("wall_py", (0, off), (span, t / 2)),
-        ("wall_ny", (0, -off), (span, t / 2)),
+        ("wall_px", (off, 0.0), (t / 2, span)),
+        ("wall_nx", (-off, 0.0), (t / 2, span)),
+        ("wall_py", (0.0, off), (span, t / 2)),
+        ("wall_ny", (0.0, -off), (span, t / 2)),
     ):
-        parts.append(
-            f'<geom name="{name}" type="box" pos="{pos[0]} {pos[1]} {h / 2}" '
-            f'size="{size[0]} {size[1]} {h / 2}" friction="{c.wall_friction} 0.005 0.0001" priority="1" '
-            f'rgba=".5 .5 .5 1" {_SOLID}/>'
-        )
-    return "\n    ".join(parts)
+        _geom(
+            wb, name, _G.mjGEOM_BOX, _SOLID, pos=[*pos, h / 2], size=[*size, h / 2],
+            friction=[c.wall_friction, 0.005, 0.0001], priority=1, rgba=[0.5, 0.5, 0.5, 1],
+        )  # fmt: skip
 
 
-def _wall_planes(c: ArenaConfig) -> str:
-    """The rollout model's walls: four half-spaces facing inwards (no tunnelling)."""
+def _wall_planes(wb: mujoco.MjsBody, c: ArenaConfig) -> None:
+    """The rollout model's walls: four half-spaces facing inwards (no tunnelling). A
+    plane's normal is its local +z; each is turned about an axis in the floor."""
     w = c.wall_inner
-    planes = (
-        ("wall_px", f"{w} 0 0", "0 -1 0 0"),
-        ("wall_nx", f"{-w} 0 0", "0 1 0 0"),
-        ("wall_py", f"0 {w} 0", "1 0 0 0"),
-        ("wall_ny", f"0 {-w} 0", "-1 0 0 0"),
-    )
-    # A plane's normal is its local +z; each is turned about an axis in the floor.
-    axis = {"wall_px": "0 1 0", "wall_nx": "0 1 0", "wall_py": "1 0 0", "wall_ny": "1 0 0"}
-    angle = {
-        "wall_px": -1.5707963,
-        "wall_nx": 1.5707963,
-        "wall_py": 1.5707963,
-        "wall_ny": -1.5707963,
-    }
-    return "\n    ".join(
-        f'<geom name="{n}" type="plane" pos="{p}" size="5 5 0.1" axisangle="{axis[n]} {angle[n]}" '
-        f"{_R_NONE}/>"
-        for n, p, _ in planes
-    )
+    for name, pos, axis, angle in (
+        ("wall_px", (w, 0.0), (0.0, 1.0, 0.0), -_HALF_PI),
+        ("wall_nx", (-w, 0.0), (0.0, 1.0, 0.0), _HALF_PI),
+        ("wall_py", (0.0, w), (1.0, 0.0, 0.0), _HALF_PI),
+        ("wall_ny", (0.0, -w), (1.0, 0.0, 0.0), -_HALF_PI),
+    ):
+        g = _geom(wb, name, _G.mjGEOM_PLANE, _NONE, pos=[*pos, 0.0], size=[5, 5, 0.1])
+        g.alt.type = mujoco.mjtOrientation.mjORIENTATION_AXISANGLE
+        g.alt.axisangle = [*axis, angle]
 
 
-def build_mjcf(
+def _options(spec: mujoco.MjSpec, c: ArenaConfig, variant: Variant) -> None:
+    spec.compiler.degree = False
+    spec.compiler.autolimits = True
+    o = spec.option
+    o.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    if variant == "world":
+        o.timestep = c.world_timestep
+        o.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        o.impratio = 1.0
+        return
+    o.timestep = c.rollout_timestep
+    o.iterations = 4
+    o.ls_iterations = 4
+    o.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    o.gravity = [0.0, 0.0, 0.0]
+
+
+def _defaults(spec: mujoco.MjSpec, c: ArenaConfig, variant: Variant) -> None:
+    g = spec.default.geom
+    g.friction = [c.box_friction, 0.005, 0.0001]
+    g.solref = _SOLREF
+    g.solimp[:3] = _SOLIMP
+    if variant == "rollout":
+        g.condim = 1
+        p = spec.default.pair
+        p.condim = 1
+        p.solref = _SOLREF
+        p.solimp[:3] = _SOLIMP
+
+
+def build_spec(
     cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (-3.75, -3.75)
-) -> str:
-    """The MJCF text of one variant; the goal (m) is only a marker site.
+) -> mujoco.MjSpec:
+    """The spec of one variant; the goal (m) is only a marker site.
 
     Bodies start at the origin: positions are set through qpos (see world.py).
     """
     c = cfg
+    world = variant == "world"
     bx, by, bz = (s / 2 for s in c.box_size)
     fo = c.fixed_obstacle_size
-    do = c.dyn_obstacle_size
     r = c.robot_radius
-    z_robot = c.robot_height / 2
     # Suction: a force along the robot-box tendon (centre distance L), gain
     # g0 + g1 L times ctrl, clamped to [-gain, 0]: full pull at contact
     # (L = r + half box), fading to none at L = suction_reach; never pushes.
     l_touch = r + bx
     g1 = c.suction_gain / (c.suction_reach - l_touch)
     g0 = -c.suction_gain - g1 * l_touch
-    lim_robot = c.wall_inner - r + 0.05
-    lim_box = c.wall_inner - bx + 0.05
-    if variant == "world":
-        defaults = ""
-        pair_default = ""
-        contact = ""
-        robot_contact = _ROBOT_GROUP
-        obstacle_contact = _SOLID
-        corners = ""
-        walls = _walls(c)
-        robot_range = ""
-        option = (
-            f'<option timestep="{c.world_timestep}" integrator="implicitfast" '
-            'cone="elliptic" impratio="1"/>'
-        )
-        box_joints = '<freejoint name="box"/>'
-        box_contact = _SOLID
-        floor = (
-            '<geom name="floor" type="plane" size="5 5 0.1" rgba=".9 .9 .9 1" '
-            'contype="1" conaffinity="1"/>'
-        )
-        dyn = (
-            f'<body name="dyn_obstacle" mocap="true" pos="0 -2 {do[2] / 2}">'
-            f'<geom name="dyn_obstacle" type="box" size="{do[0] / 2} {do[1] / 2} {do[2] / 2}" '
-            f'rgba=".9 .3 .1 1" {_SOLID}/></body>'
-        )
+    spec = mujoco.MjSpec()
+    spec.modelname = f"push_pull_{variant}"
+    _options(spec, c, variant)
+    _defaults(spec, c, variant)
+    wb = spec.worldbody
+    if world:
+        _geom(wb, "floor", _G.mjGEOM_PLANE, (1, 1), size=[5, 5, 0.1], rgba=[0.9, 0.9, 0.9, 1])
+        _walls(wb, c)
     else:
-        option = (
-            f'<option timestep="{c.rollout_timestep}" integrator="implicitfast" '
-            'iterations="4" ls_iterations="4" cone="pyramidal" gravity="0 0 0">'
-            '<flag energy="disable" filterparent="enable"/></option>'
-        )
+        _wall_planes(wb, c)
+    _geom(
+        wb, "fixed_obstacle", _G.mjGEOM_BOX, _SOLID if world else _NONE,
+        pos=[c.fixed_obstacle_pos[0], c.fixed_obstacle_pos[1], fo[2] / 2],
+        size=[fo[0] / 2, fo[1] / 2, fo[2] / 2], rgba=[0.3, 0.3, 0.8, 1],
+    )  # fmt: skip
+    half = c.goal_size / 2
+    wb.add_site(
+        name="goal", type=_G.mjGEOM_BOX, pos=[goal[0], goal[1], 0.001],
+        size=[half, half, 0.001], rgba=[0.2, 0.8, 0.2, 0.5],
+    )  # fmt: skip
+
+    robot = wb.add_body(name="robot", pos=[0, 0, c.robot_height / 2])
+    lim_robot = c.wall_inner - r + 0.05
+    for name, axis in (("robot_x", [1, 0, 0]), ("robot_y", [0, 1, 0])):
+        j = robot.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+        if not world:
+            j.range = [-lim_robot, lim_robot]
+    _geom(
+        robot, "robot", _G.mjGEOM_CYLINDER, _ROBOT_GROUP if world else _NONE,
+        size=[r, c.robot_height / 2, 0], mass=c.robot_mass,
+        friction=[c.wall_friction, 0.005, 0.0001], priority=1, rgba=[0.1, 0.6, 0.9, 1],
+    )  # fmt: skip
+    _site(robot, "robot_center")
+
+    box = wb.add_body(name="box", pos=[0, 0, bz])
+    if world:
+        box.add_freejoint(name="box")
+    else:
+        lim_box = c.wall_inner - bx + 0.05
         mu_n = c.box_friction * c.box_mass * 9.81
-        box_joints = (
-            f'<joint name="box_x" type="slide" axis="1 0 0" range="{-lim_box} {lim_box}" '
-            f'frictionloss="{mu_n:.4f}" damping="0.5"/>'
-            f'<joint name="box_y" type="slide" axis="0 1 0" range="{-lim_box} {lim_box}" '
-            f'frictionloss="{mu_n:.4f}" damping="0.5"/>'
-            f'<joint name="box_yaw" type="hinge" axis="0 0 1" frictionloss="{mu_n * bx / 2:.4f}" '
-            'damping="0.05"/>'
-        )
-        box_contact = _R_NONE
-        defaults = 'condim="1"'
-        robot_contact = _R_NONE
-        obstacle_contact = _R_NONE
-        pair_default = '<pair condim="1" solref="0.02 1" solimp="0.95 0.99 0.001"/>'
-        contact = (
-            "<contact>"
-            + "".join(f'<pair geom1="{a}" geom2="{b}"/>' for a, b in _R_PAIRS)
-            + "</contact>"
-        )
+        for name, axis in (("box_x", [1, 0, 0]), ("box_y", [0, 1, 0])):
+            box.add_joint(
+                name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis,
+                range=[-lim_box, lim_box], frictionloss=_rounded(mu_n, 4), damping=0.5,
+            )  # fmt: skip
+        box.add_joint(
+            name="box_yaw", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
+            frictionloss=_rounded(mu_n * bx / 2, 4), damping=0.05,
+        )  # fmt: skip
+    _geom(
+        box, "box", _G.mjGEOM_BOX, _SOLID if world else _NONE, size=[bx, by, bz],
+        mass=c.box_mass, rgba=[0.5, 0.1, 0.6, 1],
+    )  # fmt: skip
+    _site(box, "box_center")
+    if not world:
         rs = 0.02
-        corners = "".join(
-            f'<geom name="box_corner{i}" type="sphere" size="{rs}" density="0" '
-            f'pos="{sx * (bx - rs)} {sy * (by - rs)} 0" {_R_NONE}/>'
-            for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)))
-        )
-        walls = _wall_planes(c)
-        robot_range = f'range="{-lim_robot} {lim_robot}"'
-        floor = ""
-        dyn = ""
-    goal_marker = (
-        f'<site name="goal" type="box" pos="{goal[0]} {goal[1]} 0.001" '
-        f'size="{c.goal_size / 2} {c.goal_size / 2} 0.001" rgba=".2 .8 .2 .5"/>'
-    )
-    return f"""<mujoco model="push_pull_{variant}">
-  <compiler angle="radian" autolimits="true"/>
-  {option}
-  <default>
-    <geom {defaults} friction="{c.box_friction} 0.005 0.0001" solref="0.02 1" solimp="0.95 0.99 0.001"/>
-    {pair_default}
-  </default>
-  <worldbody>
-    {floor}
-    {walls}
-    <geom name="fixed_obstacle" type="box" pos="{c.fixed_obstacle_pos[0]} {c.fixed_obstacle_pos[1]} {fo[2] / 2}"
-          size="{fo[0] / 2} {fo[1] / 2} {fo[2] / 2}" rgba=".3 .3 .8 1" {obstacle_contact}/>
-    {goal_marker}
-    <body name="robot" pos="0 0 {z_robot}">
-      <joint name="robot_x" type="slide" axis="1 0 0" {robot_range}/>
-      <joint name="robot_y" type="slide" axis="0 1 0" {robot_range}/>
-      <geom name="robot" type="cylinder" size="{r} {c.robot_height / 2}"
-            mass="{c.robot_mass}" friction="{c.wall_friction} 0.005 0.0001" priority="1" rgba=".1 .6 .9 1"
-            {robot_contact}/>
-      <site name="robot_center" size="0.01"/>
-    </body>
-    <body name="box" pos="0 0 {bz}">
-      {box_joints}
-      <geom name="box" type="box" size="{bx} {by} {bz}" mass="{c.box_mass}" rgba=".5 .1 .6 1" {box_contact}/>
-      <site name="box_center" size="0.01"/>
-      {corners}
-    </body>
-    {dyn}
-  </worldbody>
-  {contact}
-  <tendon>
-    <spatial name="suction">
-      <site site="robot_center"/>
-      <site site="box_center"/>
-    </spatial>
-  </tendon>
-  <actuator>
-    <velocity name="vx" joint="robot_x" kv="{c.robot_kv}" ctrlrange="{-c.speed_limit} {c.speed_limit}"
-              forcerange="{-c.robot_force_limit} {c.robot_force_limit}"/>
-    <velocity name="vy" joint="robot_y" kv="{c.robot_kv}" ctrlrange="{-c.speed_limit} {c.speed_limit}"
-              forcerange="{-c.robot_force_limit} {c.robot_force_limit}"/>
-    <general name="suction" tendon="suction" ctrlrange="0 1" gaintype="affine"
-             gainprm="{g0:.6f} {g1:.6f} 0" biastype="none" forcerange="{-c.suction_gain} 0"/>
-  </actuator>
-</mujoco>
-"""
+        for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
+            _geom(
+                box, f"box_corner{i}", _G.mjGEOM_SPHERE, _NONE, size=[rs, 0, 0], density=0,
+                pos=[sx * (bx - rs), sy * (by - rs), 0],
+            )  # fmt: skip
+    if world:
+        do = c.dyn_obstacle_size
+        dyn = wb.add_body(name="dyn_obstacle", mocap=True, pos=[0, -2, do[2] / 2])
+        _geom(
+            dyn, "dyn_obstacle", _G.mjGEOM_BOX, _SOLID,
+            size=[do[0] / 2, do[1] / 2, do[2] / 2], rgba=[0.9, 0.3, 0.1, 1],
+        )  # fmt: skip
+    else:
+        for a, b in _R_PAIRS:
+            spec.add_pair(geomname1=a, geomname2=b)
+
+    suction = spec.add_tendon(name="suction")
+    suction.wrap_site("robot_center")
+    suction.wrap_site("box_center")
+    for name, joint in (("vx", "robot_x"), ("vy", "robot_y")):
+        act = spec.add_actuator(
+            name=name, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            ctrlrange=[-c.speed_limit, c.speed_limit],
+            forcerange=[-c.robot_force_limit, c.robot_force_limit],
+        )  # fmt: skip
+        act.set_to_velocity(kv=c.robot_kv)
+    spec.add_actuator(
+        name="suction", target="suction", trntype=mujoco.mjtTrn.mjTRN_TENDON,
+        ctrlrange=[0, 1], gaintype=mujoco.mjtGain.mjGAIN_AFFINE,
+        gainprm=[_rounded(g0, 6), _rounded(g1, 6), 0] + [0] * 7,
+        biastype=mujoco.mjtBias.mjBIAS_NONE, forcerange=[-c.suction_gain, 0],
+    )  # fmt: skip
+    return spec
+
+
+def build_mjcf(
+    cfg: ArenaConfig, variant: Variant, goal: tuple[float, float] = (-3.75, -3.75)
+) -> str:
+    """The MJCF text of :func:`build_spec` (what ``m3p2i export world`` writes)."""
+    return str(build_spec(cfg, variant, goal).to_xml())

@@ -41,7 +41,7 @@ from .cases import CASES, Start, StartError, make_start, random_free_box_place, 
 from .config import ArenaConfig
 from .costs import CostWeights, build_skill
 from .export import world_file
-from .model import build_mjcf
+from .model import build_spec
 from .observer import GoalObserverConfig, PushPullStateObserver
 from .tracker import PushPullTracker, status
 from .view import scene_view
@@ -173,7 +173,7 @@ class PushPullScenario(ScenarioBase[PushPullConfig, Start]):
 
     def __init__(self, cfg: PushPullConfig | None = None) -> None:
         super().__init__(cfg)
-        self.rollout_model = mujoco.MjModel.from_xml_string(build_mjcf(self.cfg.arena, "rollout"))
+        self.rollout_model = build_spec(self.cfg.arena, "rollout").compile()
         self._rdata = mujoco.MjData(self.rollout_model)
         self.layout = SensorLayout({})
 

@@ -15,7 +15,7 @@ import numpy as np
 from ...core.scenario import Marker, SceneView, ViewCamera
 from ...schemas.messages import State
 from .config import ArenaConfig
-from .model import build_mjcf
+from .model import build_spec
 
 __all__ = ["scene_view"]
 
@@ -41,7 +41,7 @@ class _Pose:
 
 def scene_view(arena: ArenaConfig) -> SceneView:
     """The arena from above and a little to the south, the whole floor in view."""
-    model = mujoco.MjModel.from_xml_string(build_mjcf(arena, "world"))
+    model = build_spec(arena, "world").compile()
     lim = arena.wall_inner
     return SceneView(
         model=model,

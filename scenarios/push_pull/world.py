@@ -53,7 +53,7 @@ from ...schemas.messages import Disturbance
 from ..rotations import yaw_of, yaw_quat
 from .cases import Start, StartError, circle_box_gap, corners, validate_start
 from .config import ArenaConfig
-from .model import build_mjcf
+from .model import build_spec
 from .observer import GoalErrors, goal_errors
 
 
@@ -91,7 +91,7 @@ class PushPullWorld:
 
     def __init__(self, cfg: ArenaConfig, start: Start) -> None:
         self.cfg = cfg
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, "world", goal=start.goal))
+        self.model = build_spec(cfg, "world", goal=start.goal).compile()
         self.data = mujoco.MjData(self.model)
         m = self.model
         self._robot_geom = m.geom("robot").id

@@ -5,12 +5,12 @@ import numpy as np
 from m3p2i_aip.core.m3p2i.rollout import RolloutBackend, get_state
 from m3p2i_aip.scenarios.push_pull.cases import Start
 from m3p2i_aip.scenarios.push_pull.config import ArenaConfig
-from m3p2i_aip.scenarios.push_pull.model import build_mjcf
+from m3p2i_aip.scenarios.push_pull.model import build_spec
 from m3p2i_aip.scenarios.push_pull.world import PushPullWorld
 
 
 def test_rollout_matches_mj_step():
-    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    m = build_spec(ArenaConfig(), "rollout").compile()
     d = mujoco.MjData(m)
     d.qpos[:] = [0.0, 0.0, 0.0, 0.5, 0.1]
     mujoco.mj_forward(m, d)
@@ -33,7 +33,7 @@ def test_rollout_matches_mj_step():
 
 def test_substeps_match_a_finer_model():
     cfg = ArenaConfig(rollout_timestep=0.025)
-    m = mujoco.MjModel.from_xml_string(build_mjcf(cfg, "rollout"))
+    m = build_spec(cfg, "rollout").compile()
     d = mujoco.MjData(m)
     s0 = get_state(m, d)
     controls = np.full((2, 4, 3), 0.5)
@@ -88,7 +88,7 @@ def test_obstacle_bounces_and_contacts_are_counted():
 
 def test_rollout_model_collides_through_its_pairs_only():
     # explicit pairs, no broad phase: every geom has contype = conaffinity = 0
-    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    m = build_spec(ArenaConfig(), "rollout").compile()
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
     names = {
         frozenset((m.geom(int(a)).name, m.geom(int(b)).name))
@@ -107,7 +107,7 @@ def test_rollout_model_collides_through_its_pairs_only():
 
 
 def test_chunking_does_not_change_the_rollouts():
-    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    m = build_spec(ArenaConfig(), "rollout").compile()
     d = mujoco.MjData(m)
     d.qpos[:] = [3.35, 0.0, 3.75, 0.0, 0.0]
     mujoco.mj_forward(m, d)
@@ -125,8 +125,8 @@ def test_chunking_does_not_change_the_rollouts():
 def test_fidelity_of_the_rollout_model_in_the_open_and_pushing():
     from m3p2i_aip.scenarios.push_pull.fidelity import STATES, compare
 
-    xml = build_mjcf(ArenaConfig(), "rollout")
-    rows = compare({"rollout": xml}, {k: STATES[k] for k in ("free", "push")}, warmup=2, stride=10)
+    spec = build_spec(ArenaConfig(), "rollout")
+    rows = compare({"rollout": spec}, {k: STATES[k] for k in ("free", "push")}, warmup=2, stride=10)
     by = {r.state: r for r in rows}
     assert by["free"].box_error_mean < 0.01 and by["free"].cost_rank_corr > 0.95
     assert by["push"].cost_rank_corr > 0.8 and by["push"].box_error_mean < 0.6
@@ -168,6 +168,6 @@ def test_backend_for_controller_takes_horizon_step_and_batch_from_the_config():
     from m3p2i_aip.scenarios.push_pull.scenario import PushPullConfig
 
     cc = PushPullConfig().controller
-    m = mujoco.MjModel.from_xml_string(build_mjcf(ArenaConfig(), "rollout"))
+    m = build_spec(ArenaConfig(), "rollout").compile()
     with RolloutBackend.for_controller(m, cc, alternatives=3, nthread=1) as b:
         assert (b.horizon, b.dt, b.max_batch) == (cc.horizon, cc.dt, 3 * cc.samples_per_alternative)
