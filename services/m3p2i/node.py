@@ -76,27 +76,24 @@ sample of each alternative rolled out and its cost per term: :mod:`.inspect`).
 ``m3p2i/<robot>/controller/config`` reads or changes the scenario config at run
 time (``ConfigRequest -> ConfigReply``: :mod:`.tuning`); an accepted change is
 applied before the next iteration and reported in ``controller/state``.
+
+These decisions are :class:`~.control.ControlLogic`'s, which runs without transport;
+this node turns the bus's callbacks into calls on it and sends what it answers.
 """
 
 from __future__ import annotations
 
-import copy
 import os
-import statistics
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import Any, Literal
 
-import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ...core.m3p2i.controller import M3P2I, IterationReport
-from ...core.m3p2i.rollout import advance_state
-from ...core.scenario import BoundSkills, FieldError, Scenario, state_problem
-from ...core.types import Array, CostSpec
+from ...core.scenario import FieldError, Scenario
+from ...core.types import Array
 from ...schemas.messages import (
     Command,
     ConfigReply,
@@ -105,15 +102,13 @@ from ...schemas.messages import (
     InfoRequest,
     Name,
     Plan,
-    PlanAlternative,
     State,
 )
 from ..runtime.bus import Bus, Publisher
-from ..runtime.order import StreamOrder
 from ..runtime.service import Service
-from .inspect import BestTrajectories, Capture, IterationRecord
+from .control import ControlLogic, ControlSettings, Refusal, scenario_spec
+from .inspect import BestTrajectories
 from .pool import WIRE_INF, PoolConfig, WorkerPool
-from .tuning import HORIZON_FACTOR, Limits, check_change
 
 __all__ = ["ControllerNode", "ControllerOptions", "scenario_spec"]
 
@@ -204,38 +199,11 @@ class ControllerOptions(BaseModel):
 INFO_RATE = 200.0
 
 
-def scenario_spec(scenario: Scenario) -> dict[str, Any]:
-    """``{"name", "config"}`` a worker rebuilds ``scenario`` from ({} = default config)."""
-    cfg = scenario.cfg
-    config = {} if cfg == type(cfg).model_validate({}) else cfg.model_dump(mode="json")
-    return {"name": scenario.name, "config": config}
-
-
 def _finite(x: Any) -> float:
     v = float(x)
     if np.isnan(v):
         return 0.0
     return float(np.clip(v, -WIRE_INF, WIRE_INF))
-
-
-def _for(plan: Plan | None, state: State) -> bool:
-    """Whether ``plan`` is of ``state``'s episode."""
-    return plan is not None and plan.episode == state.episode
-
-
-class PlanRefusedError(ValueError):
-    """A plan the controller cannot carry out (the message says why)."""
-
-
-@dataclass
-class _Snapshot:
-    episode: int
-    alternatives: list[PlanAlternative]
-    report: IterationReport | None
-    timings: dict[str, float]
-    rate_hz: float
-    sim_time: float
-    record: IterationRecord | None = None
 
 
 class ControllerNode(Service):
@@ -247,6 +215,8 @@ class ControllerNode(Service):
         options: node options.
         scenario: the scenario bundle (from the registry, with any config overrides).
         health_period, owns_bus: see :class:`~m3p2i_aip.services.runtime.Service`.
+
+    ``logic`` holds the controller, its scenario and its counters.
     """
 
     def __init__(
@@ -268,97 +238,38 @@ class ControllerNode(Service):
             health_period=health_period,
             owns_bus=owns_bus,
         )
-        self.options = options or ControllerOptions()
-        self.scenario = scenario
-        self.ccfg = self.scenario.cfg.controller
-        self.control_period = float(self.scenario.cfg.control_period)
-        deadline = self.options.deadline_s or 0.8 * self.control_period
+        self.options = o = options or ControllerOptions()
+        deadline = o.deadline_s or 0.8 * float(scenario.cfg.control_period)
         self.pool_config = PoolConfig(
-            pool=self.options.pool,
-            use_remote=self.options.remote,
-            local_threads=self.options.threads,
-            deadline_s=deadline,
+            pool=o.pool, use_remote=o.remote, local_threads=o.threads, deadline_s=deadline
         )
-        self.controller = M3P2I(self.ccfg, seed=self.options.seed)
-        self.spec = scenario_spec(self.scenario)
-        self.pool: WorkerPool | None = None
-        self._lock = threading.Lock()
-        self._plan_came = threading.Condition(self._lock)
+        settings = ControlSettings(
+            robot=self.keys.robot, pace=o.pace, idle_command=o.idle_command, seed=o.seed,
+            predict_latency=o.predict_latency, latency_window=o.latency_window,
+            plan_sync=o.plan_sync, plan_sync_wait=o.plan_sync_wait,
+            max_plan_samples=o.max_plan_samples,
+        )  # fmt: skip
+        self.logic = ControlLogic(
+            scenario, settings, self._new_pool, self._publish, self._refused, log=self.log
+        )
         self._wake = threading.Event()
-        self._latest: State | None = None
-        self._latest_at = 0.0  # monotonic s at which the latest State arrived
-        self._taken_at = 0.0  # ... and the State of the running iteration
-        self._latencies: deque[float] = deque(maxlen=self.options.latency_window)
-        predict = self.options.predict_latency
-        if predict is None:
-            predict = self.scenario.predict_latency
-        self.predict = predict and self.options.pace == "realtime"
-        self._last_ctrl: Array | None = None
-        # a private copy of the rollout model (the prediction changes its timestep),
-        # made only for a node that predicts
-        self._predict: tuple[mujoco.MjModel, mujoco.MjData] | None = None
-        if self.predict:
-            model = copy.deepcopy(self.scenario.rollout_model)
-            self._predict = (model, mujoco.MjData(model))
-        self._unanswered: State | None = None
-        self._plan: Plan | None = None  # the newest plan of the States' episode
-        self._next_plan: Plan | None = None  # a plan of the episode after it, if one came first
-        self._good: Plan | None = None  # the newest plan checked and found usable
-        self._checked: Plan | None = None  # the plan checked last (usable or not)
-        self._state_episode: int | None = None  # the episode of the newest State
-        self._states = StreamOrder()  # stale States are dropped
-        self._plans = StreamOrder()  # and stale Plans of the episode
-        self._episode: int | None = None  # the episode the controller's means are of
-        self.max_plan_samples = self.options.max_plan_samples or (
-            4 * self.ccfg.samples_per_alternative
-        )
-        self._bound_keys: tuple[str, ...] = ()
-        self._bound: BoundSkills | None = None
-        self._sampled: list[PlanAlternative] = []
         self._thread: threading.Thread | None = None
         self._cmd: Publisher[Command] | None = None
-        self._next_due = 0.0
-        self._last_iter_at: float | None = None
-        self._rate_hz = 0.0
-        self._snapshot = _Snapshot(0, [], None, {}, 0.0, 0.0)
-        self.iterations = 0
-        self.resets = 0
-        self.skipped = 0
-        self.sync_timeouts = 0
-        self.duplicates = 0
-        self.refused_plans = 0
         self.foreign_commands = 0
-        self._answered: tuple[int, float, Array] | None = None
         self._sent: deque[tuple[int, float]] = deque(maxlen=64)  # (seq, wall_time) of ours
-        # run-time config changes (controller/config, services/m3p2i/tuning.py): the
-        # newest accepted bundle waits for the next iteration
-        self._limits = Limits(
-            self.max_plan_samples,
-            HORIZON_FACTOR * round(self.ccfg.horizon * self.ccfg.dt
-                                   / float(scenario.rollout_model.opt.timestep)),
-        )  # fmt: skip
-        self._config_lock = threading.Lock()
-        self._pending: Scenario | None = None
-        self._accepted = 0  # config versions accepted ...
-        self._applied = 0  # ... and applied
-        self._changes: dict[str, Any] = {}  # {dotted field: value} accepted so far
-        self._applied_changes: dict[str, Any] = {}
         self._best = BestTrajectories()
 
     # -- lifecycle ------------------------------------------------------------------
-    def _new_pool(self) -> WorkerPool:
+    def _new_pool(self, scenario: Scenario) -> WorkerPool:
+        c = scenario.cfg.controller
         return WorkerPool(
-            self.bus if self.options.remote else None,
-            self.scenario.rollout_model,
-            self.scenario.layout,
-            self.ccfg.horizon,
-            self.ccfg.dt,
-            self.pool_config,
-        )
+            self.bus if self.options.remote else None, scenario.rollout_model,
+            scenario.layout, c.horizon, c.dt, self.pool_config,
+        )  # fmt: skip
 
     def setup(self) -> None:
         """Pool, publisher, subscriptions, queryables and the control thread."""
-        self.pool = self._new_pool()
+        self.logic.open()
         self._cmd = self.bus.publisher(self.keys.cmd, Command, control=True)
         # both handlers only store the message and wake the control thread: they run
         # on the transport's thread, saving a worker thread's wake-up per State
@@ -382,60 +293,27 @@ class ControllerNode(Service):
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
-        if self.pool is not None:
-            self.pool.close()
+        self.logic.close()
         self._best.close()
 
     # -- inputs ---------------------------------------------------------------------
+    def _refused(self, refusal: Refusal) -> None:
+        key = {"state": self.keys.state, "plan": self.keys.plan,
+               "config": self.keys.controller_config}[refusal.stream]  # fmt: skip
+        self.reject(key, refusal.reason, counter=refusal.counter)
+
     def _on_plan(self, plan: Plan) -> None:
-        """Keep a plan of the newest State's episode (or of the next, until its first State
-        comes); one of any other episode is dropped and counted: the episode is the
-        bridge's, so a plan of a stale or made-up episode cannot take the controller."""
-        if plan.robot != self.keys.robot:
-            self.reject(self.keys.plan, f"a plan of robot {plan.robot!r}")
-            return
-        with self._lock:
-            episode = self._state_episode
-            if episode is not None and plan.episode != episode:
-                if plan.episode == episode + 1:
-                    self._next_plan = plan
-                else:
-                    why = f"plan of episode {plan.episode}, the States are of episode {episode}"
-                    self.reject(self.keys.plan, why, counter="dropped")
-                return
-            stale = self._plans.stale(plan.episode, plan.sim_time, plan.wall_time)
-            if stale is not None:  # replayed, or overtaken by a newer plan
-                self.reject(self.keys.plan, f"a plan of {stale}", counter="dropped")
-                return
-            self._plan = plan
-            self._plan_came.notify_all()
-            held = self._unanswered
-            if held is None or self._latest is not None or not _for(plan, held):
-                return
-            self._unanswered = None
-            self._latest = held
-        self._wake.set()
+        refusal, wake = self.logic.offer_plan(plan)
+        if refusal is not None:
+            self._refused(refusal)
+        if wake:
+            self._wake.set()
 
     def _on_state(self, state: State) -> None:
-        problem = state_problem(self.scenario, state)
-        if state.robot != self.keys.robot:
-            problem = f"a State of robot {state.robot!r}"
-        if problem is not None:
-            self.reject(self.keys.state, problem)
+        refusal = self.logic.offer_state(state)
+        if refusal is not None:
+            self._refused(refusal)
             return
-        with self._lock:
-            why = self._states.stale(state.episode, state.sim_time, state.wall_time)
-            if why is not None:
-                self.reject(self.keys.state, f"a State of {why}", counter="dropped")
-                return
-            if state.episode != self._state_episode:
-                self._state_episode = state.episode
-                if _for(self._next_plan, state):
-                    self._plan, self._next_plan = self._next_plan, None
-                    self._plan_came.notify_all()
-            self._latest = state
-            self._latest_at = time.monotonic()
-            self._unanswered = None
         self._wake.set()
 
     def _on_command(self, cmd: Command) -> None:
@@ -446,142 +324,23 @@ class ControllerNode(Service):
                     f"(episode {cmd.episode}, for t={cmd.for_sim_time:.3f} s)",
                     counter="dropped")  # fmt: skip
 
-    def _take_state(self) -> State | None:
-        with self._lock:
-            state, self._latest = self._latest, None
-            self._taken_at = self._latest_at
-            return state
-
     def _loop(self) -> None:
+        logic = self.logic
         while not self.stop_event.is_set():
             if not self._wake.wait(0.2):
                 continue
             self._wake.clear()
             if self.options.pace == "realtime":
-                delay = self._next_due - time.monotonic()
+                delay = logic.next_due - time.monotonic()
                 if delay > 0 and self.stop_event.wait(delay):
                     return
-            state = self._take_state()
+            state = logic.take()
             if state is None or self.stop_event.is_set():
                 continue
-            self._next_due = time.monotonic() + self.control_period
-            answered = self._answered
-            if (
-                answered is not None
-                and answered[0] == state.episode
-                and abs(answered[1] - state.sim_time) < 1e-9
-            ):
-                # the same State again (a lock-step bridge re-sends it while it waits):
-                # the same command again, not a second iteration that would move the means
-                self.duplicates += 1
-                self._publish(state, answered[2])
-                continue
-            if self.options.plan_sync:
-                self._await_plan(state)
-            try:
-                self.iterate(state)
-            except Exception as exc:
-                self.skipped += 1
-                if self.skipped in (1, 10, 100) or self.skipped % 1000 == 0:
-                    self.log.exception(
-                        "iteration at sim time %.3f failed (%d so far): %s",
-                        state.sim_time, self.skipped, exc,
-                    )  # fmt: skip
-
-    def _await_plan(self, state: State) -> None:
-        """``plan_sync``: wait for a plan made at ``state``'s sim time (or a later episode)."""
-        deadline = time.monotonic() + self.options.plan_sync_wait
-        with self._plan_came:
-            while not self.stop_event.is_set():
-                p = self._plan
-                if (
-                    p is not None
-                    and p.episode == state.episode
-                    and (p.sim_time >= state.sim_time - 1e-6)
-                ):
-                    return
-                if self._state_episode != state.episode:
-                    return  # a newer episode's State came: this one is moot
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    self.sync_timeouts += 1
-                    if self.sync_timeouts in (1, 10, 100) or self.sync_timeouts % 1000 == 0:
-                        self.log.warning(
-                            "no plan for t=%.3f s within %.2f s: using the last (%d so far)",
-                            state.sim_time, self.options.plan_sync_wait, self.sync_timeouts,
-                        )  # fmt: skip
-                    return
-                self._plan_came.wait(min(remaining, 0.1))
-
-    # -- one iteration ----------------------------------------------------------------
-    def _ahead(self) -> float:
-        """How far ahead (s) to predict the State: the median latency of the last
-        iterations in realtime with ``predict_latency``, else 0."""
-        if not self._latencies:
-            return 0.0
-        return float(statistics.median(self._latencies))
-
-    def _skills(
-        self, alternatives: list[PlanAlternative]
-    ) -> tuple[BoundSkills, dict[str, CostSpec], list[PlanAlternative]]:
-        """The bound skills of the alternatives the controller samples for the plan's
-        (``scenario.sampled``: pick-place adds a fine-noise copy to a single
-        alternative), their specs by key, and those alternatives as the
-        ``controller/state`` reply lists them (one per weight share).
-
-        Raises :class:`PlanRefusedError` for a plan the scenario cannot carry out:
-        an action or parameter its plan interface does not know, two alternatives
-        that are the same, or more samples than ``max_plan_samples``.
-        """
-        specs = self.scenario.sampled([CostSpec(a.action, dict(a.params)) for a in alternatives])
-        keys = tuple(s.key for s in specs)
-        if keys != self._bound_keys or self._bound is None:
-            if len(set(keys)) != len(keys):
-                raise PlanRefusedError(f"alternatives repeat: {list(keys)}")
-            try:
-                bound = self.scenario.skills(specs)
-                total = sum(self.controller.samples_of(a) for a in bound.alternatives)
-            except (KeyError, ValueError, TypeError) as exc:
-                raise PlanRefusedError(f"the scenario cannot carry it out: {exc}") from None
-            if total > self.max_plan_samples:
-                raise PlanRefusedError(
-                    f"{len(specs)} alternatives take {total} samples per iteration, more "
-                    f"than max_plan_samples = {self.max_plan_samples}"
-                )
-            self._bound = bound
-            self._bound_keys = keys
-            cost = {a.action: a.cost for a in alternatives}
-            self._sampled = [
-                PlanAlternative(action=s.action, params=dict(s.params), cost=cost[s.action])
-                for s in specs
-            ]
-        return self._bound, {s.key: s for s in specs}, self._sampled
-
-    def _plan_for(self, state: State) -> Plan | None:
-        """The plan to drive ``state`` with: the newest plan of its episode once checked
-        (a refused one is counted and the last good plan of the episode stays), or None."""
-        with self._lock:
-            plan = self._plan
-            good = self._good if _for(self._good, state) else None
-        if plan is None or not _for(plan, state):
-            return good
-        if plan is self._checked:
-            return plan if plan is good else good
-        self._checked = plan
-        if plan.status == "action":
-            try:
-                self._skills(list(plan.alternatives))
-            except PlanRefusedError as exc:
-                self.refused_plans += 1
-                self.reject(self.keys.plan, f"plan of t={plan.sim_time:.2f} s refused: {exc}")
-                return good
-        with self._lock:
-            self._good = plan
-        return plan
+            logic.answer(state, self.stop_event)
 
     def _publish(self, state: State, ctrl: Array) -> None:
         assert self._cmd is not None
-        self._answered = (state.episode, state.sim_time, ctrl)
         cmd = Command(
             seq=self._cmd.next_seq(),
             sim_time=state.sim_time,
@@ -593,106 +352,17 @@ class ControllerNode(Service):
         self._sent.append((cmd.seq, cmd.wall_time))
         self._cmd.put(cmd)
 
-    def iterate(self, state: State) -> Array | None:
-        """Run one iteration on ``state`` and publish its command; returns it (nu,)."""
-        if self._pending is not None:
-            self._apply_config()
-        assert self.pool is not None
-        if self._episode != state.episode:
-            if self._episode is not None:
-                self.log.info("episode %d -> %d: controller reset", self._episode, state.episode)
-                self.resets += 1
-            self.controller.reset()
-            self._last_ctrl = None
-            self._episode = state.episode
-        plan = self._plan_for(state)
-        if plan is None:
-            if self.options.idle_command == "none":
-                with self._lock:
-                    if self._latest is None:
-                        self._unanswered = state  # answered when its plan arrives
-                return None
-            zero = np.zeros(self.ccfg.nu)
-            self._publish(state, zero)
-            self._last_ctrl = zero
-            return zero
-        if plan.status != "action":
-            # the planner has nothing to do (idle_success, idle_fail): hold the robot, so
-            # that a lock-step bridge goes on and the planner sees what happens next
-            hold = self.scenario.hold_command(self._last_ctrl)
-            self._publish(state, hold)
-            self._last_ctrl = hold
-            return hold
-        alternatives = list(plan.alternatives)
-        t0 = time.perf_counter()
-        bound, specs, sampled = self._skills(alternatives)
-        state0 = self.scenario.rollout_state(state.qpos, state.qvel, state.sim_time)
-        env = self.scenario.env(state.extras, state.sim_time)
-        ahead = 0.0
-        if (
-            self._predict is not None
-            and self._last_ctrl is not None
-            and (ahead := self._ahead()) > 0
-        ):
-            m, d = self._predict
-            state0 = advance_state(m, d, state0, self._last_ctrl, ahead)
-            env = env.ahead(ahead)
-        self.pool.bind(state0, env, bound.costs, specs, self.spec)
-        capture = Capture(self.pool)  # keeps the samples and costs (no copy) for detail queries
-        result = self.controller.step(bound.alternatives, capture)
-        command = result.command
-        if not np.all(np.isfinite(command)):
-            self.log.error("non-finite command %s replaced by zeros", command)
-            command = np.zeros(self.ccfg.nu)
-        self._publish(state, command)
-        self._last_ctrl = command
-        if self.predict:
-            latency = state.command_latency
-            if latency is None:  # the bridge does not report it: our own part of it
-                latency = time.monotonic() - self._taken_at
-            self._latencies.append(min(max(latency, 0.0), 2 * self.control_period))
-        now = time.perf_counter()
-        if self._last_iter_at is not None:
-            inst = 1.0 / max(now - self._last_iter_at, 1e-6)
-            self._rate_hz = inst if self._rate_hz == 0 else 0.8 * self._rate_hz + 0.2 * inst
-        self._last_iter_at = now
-        r = result.report
-        timings = {
-            "sampling": r.sampling_ms,
-            "rollout": r.rollout_ms,
-            "cost": r.cost_ms,
-            "update": r.update_ms,
-            "step": r.total_ms,
-            "iteration": (now - t0) * 1e3,
-            "predicted_ahead": ahead * 1e3,
-            **self.pool.timings_ms(),
-        }
-        assert capture.controls is not None and capture.costs is not None
-        record = IterationRecord(
-            self.scenario, state0, env, specs, capture.controls, capture.groups, capture.costs
-        )
-        with self._lock:
-            self.iterations += 1
-            self._snapshot = _Snapshot(
-                state.episode, sampled, r, timings, self._rate_hz, state.sim_time, record
-            )
-        if self.options.pace == "realtime":  # the next noise while the next State comes
-            self.controller.prepare(bound.alternatives)
-        return command
-
     # -- introspection ----------------------------------------------------------------
     def controller_state(self, detail: bool = False) -> ControllerState:
         """The latest iteration's figures as a ``ControllerState``; with ``detail`` also
         the best sample of each alternative, rolled out and scored per term."""
-        with self._lock:
-            snap = self._snapshot
+        snap = self.logic.snapshot()
         reps = snap.report.alternatives if snap.report is not None else []
         alts = snap.alternatives if reps else []
         best = []
         if detail and reps and snap.record is not None:
             best = self._best(snap.record)
-        with self._config_lock:
-            version, changes = self._applied, dict(self._applied_changes)
+        version, changes = self.logic.applied_config()
         return ControllerState(
             sim_time=snap.sim_time,
             robot=self.keys.robot,
@@ -712,7 +382,7 @@ class ControllerNode(Service):
     def _measured_rate(self, rate: float) -> float:
         """The smoothed rate, or less once the last iteration is older than its period:
         a controller that stopped iterating reports it (1 / the time since, 0 after 10 s)."""
-        last = self._last_iter_at
+        last = self.logic.last_iter_at
         if last is None or rate <= 0:
             return 0.0
         age = time.perf_counter() - last
@@ -727,58 +397,19 @@ class ControllerNode(Service):
     def _on_config(self, request: ConfigRequest) -> ConfigReply:
         """Read the config, or check a change (services/m3p2i/tuning.py) and keep it for
         the next iteration; a refused change leaves everything as it was."""
-        with self._config_lock:
-            base = self._pending or self.scenario
-            version, changes = self._accepted, dict(self._changes)
-        with self._lock:
-            good = self._good
-        plan = [CostSpec(a.action, dict(a.params)) for a in good.alternatives] if good else []
-        reply = {"robot": self.keys.robot, "version": version, "changes": changes}
         try:
-            new = check_change(base, request.values, plan, self._limits)
+            new, version, changes = self.logic.offer_config(dict(request.values))
         except FieldError as exc:
-            self.reject(self.keys.controller_config, str(exc))
+            self._refused(Refusal("config", str(exc)))
+            version, changes = self.logic.accepted_config()
             return ConfigReply(
-                ok=False, error=str(exc), field=exc.field,
-                config=base.cfg.model_dump(mode="json"), **reply,
+                ok=False, error=str(exc), field=exc.field, robot=self.keys.robot,
+                version=version, changes=changes,
+                config=self.logic.config_base().cfg.model_dump(mode="json"),
             )  # fmt: skip
         if request.values:
-            with self._config_lock:
-                self._pending = new
-                self._accepted += 1
-                self._changes.update(request.values)
-                reply.update(version=self._accepted, changes=dict(self._changes))
-            self.log.info("config change %d accepted: %s", reply["version"], request.values)
-        return ConfigReply(ok=True, config=new.cfg.model_dump(mode="json"), **reply)
-
-    def _apply_config(self) -> None:
-        """Make the accepted bundle the controller's (on the control thread, between
-        iterations): a new M3P2I keeping the means and temperatures where the horizon and
-        the controls allow, a new pool on the new rollout model, skills bound afresh, and
-        the spec the workers rebuild from."""
-        with self._config_lock:
-            new, self._pending = self._pending, None
-            if new is None:
-                return
-            version, changes = self._accepted, dict(self._changes)
-        old = self.controller
-        self.scenario = new
-        self.ccfg = new.cfg.controller
-        self.control_period = float(new.cfg.control_period)
-        self.controller = M3P2I(self.ccfg, seed=self.options.seed)
-        if old.T == self.controller.T and old.nu == self.controller.nu:
-            self.controller.u = old.u.copy()
-            self.controller.means = dict(old.means)
-            self.controller.betas = dict(old.betas)
-            self.controller.beta_blend = old.beta_blend
-        self.spec = scenario_spec(new)
-        if self.pool is not None:
-            self.pool.close()
-        self.pool = self._new_pool()
-        if self._predict is not None:
-            model = copy.deepcopy(new.rollout_model)
-            self._predict = (model, mujoco.MjData(model))
-        self._bound, self._bound_keys, self._checked = None, (), None
-        with self._config_lock:
-            self._applied, self._applied_changes = version, changes
-        self.log.info("config version %d applied", version)
+            self.log.info("config change %d accepted: %s", version, request.values)
+        return ConfigReply(
+            ok=True, config=new.cfg.model_dump(mode="json"), robot=self.keys.robot,
+            version=version, changes=changes,
+        )  # fmt: skip

@@ -113,15 +113,15 @@ def test_controller_node_memory_bus() -> None:
         assert cs.timings_ms["pool.local.samples"] == 400 and cs.timings_ms["step"] > 0
         client.publish(KEYS.state, state(0.54))
         assert cmds.wait_for(0.54) is not None
-        assert node.controller.means  # warm-started means exist
+        assert node.logic.controller.means  # warm-started means exist
         client.publish(KEYS.state, state(0.0, episode=1))
         # the plan of episode 0 does not drive episode 1: the state waits for its own plan
         assert cmds.wait_for(0.0, timeout=0.4) is None
         client.publish(KEYS.plan, plan(episode=1))
         cmd1 = cmds.wait_for(0.0)
         assert cmd1 is not None and cmd1.episode == 1
-        assert node.resets == 1
-        assert node.iterations == 4
+        assert node.logic.resets == 1
+        assert node.logic.iterations == 4
 
 
 def test_idle_command_zero() -> None:
@@ -186,7 +186,7 @@ def test_controller_with_remote_worker_over_zenoh_router() -> None:
         try:
             worker.start()
             node.start()
-            assert node.pool is not None and node.pool.wait_for_workers(1, timeout=5.0)
+            assert node.logic.pool is not None and node.logic.pool.wait_for_workers(1, timeout=5.0)
             cmds = Commands(test_bus)
             time.sleep(0.2)
             test_bus.publish(KEYS.plan, plan())
@@ -224,4 +224,4 @@ def test_realtime_pacing_at_most_one_iteration_per_period() -> None:
             time.sleep(0.005)
         assert cmds.wait_for(0.2, timeout=3.0) is not None  # the newest state is served
         elapsed = time.monotonic() - t0
-        assert 2 <= node.iterations <= 1 + elapsed / node.control_period + 1e-9
+        assert 2 <= node.logic.iterations <= 1 + elapsed / node.logic.control_period + 1e-9

@@ -55,7 +55,7 @@ def test_set_get_applied_at_the_next_iteration_and_refused_naming_the_field() ->
         assert reply.config["weights"]["box_goal"] == 20.0
         # accepted, not applied yet: the controller runs the old config until its next iteration
         cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
-        assert cs.config_version == 0 and node.scenario.cfg.weights.box_goal == 30.0
+        assert cs.config_version == 0 and node.logic.scenario.cfg.weights.box_goal == 30.0
         client.publish(KEYS.state, state(0.14))
         assert cmds.wait_for(0.14) is not None
         cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
@@ -66,8 +66,8 @@ def test_set_get_applied_at_the_next_iteration_and_refused_naming_the_field() ->
             "controller.samples_per_alternative": 150,
         }
         assert cs.timings_ms["pool.local.samples"] == 300  # two alternatives of 150
-        assert node.ccfg.sampler.sigma == [2.0, 2.0, 0.0001]
-        assert node.spec["config"]["weights"]["box_goal"] == 20.0  # what workers rebuild from
+        assert node.logic.ccfg.sampler.sigma == [2.0, 2.0, 0.0001]
+        assert node.logic.spec["config"]["weights"]["box_goal"] == 20.0  # what workers rebuild from
 
         for values, field in (
             ({"weights.box_gol": 1.0}, "weights.box_gol"),
@@ -88,8 +88,8 @@ def test_set_get_applied_at_the_next_iteration_and_refused_naming_the_field() ->
         cmd = cmds.wait_for(0.18)
         assert cmd is not None and np.isfinite(cmd.ctrl).all()
         cs = client.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
-        assert cs.config_version == 1 and node.scenario.cfg.weights.box_goal == 20.0
-        assert node.refused_plans == 0 and node.skipped == 0
+        assert cs.config_version == 1 and node.logic.scenario.cfg.weights.box_goal == 20.0
+        assert node.logic.refused_plans == 0 and node.logic.skipped == 0
 
 
 def test_best_trajectories_and_cost_terms_and_json_replies() -> None:

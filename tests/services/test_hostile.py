@@ -136,15 +136,15 @@ def test_a_plan_the_scenario_cannot_carry_out_is_refused_and_the_last_good_one_d
     episode = rig.reset()
     rig.test.publish(KEYS.plan, plan(episode, *GOOD))
     assert rig.advances()
-    n = rig.ctrl.refused_plans
+    n = rig.ctrl.logic.refused_plans
     rig.test.publish(KEYS.plan, plan(episode, *bad, t=rig.sim_time()))
-    assert wait_for(lambda: rig.ctrl.refused_plans == n + 1)
+    assert wait_for(lambda: rig.ctrl.logic.refused_plans == n + 1)
     assert any(why in k for k in rig.ctrl.refusals()), rig.ctrl.refusals()
     assert rig.advances()  # lock-step goes on with the last good plan
     cs = rig.test.get_one(KEYS.controller_state, InfoRequest(), ControllerState)
     assert [a.action for a in cs.alternatives] == ["push", "pull"]
     assert cs.rate_hz > 0
-    assert rig.ctrl.skipped == 0  # refused, not failed
+    assert rig.ctrl.logic.skipped == 0  # refused, not failed
 
 
 def test_a_replayed_plan_or_state_is_dropped_by_time(rig: Rig) -> None:

@@ -104,7 +104,7 @@ def test_realtime_controller_plans_from_the_predicted_state(
         ahead = cs.timings_ms["predicted_ahead"]
         if predicts:
             # the median of the measured latencies: above 0, at most two periods
-            assert 0 < ahead <= 2e3 * node.control_period + 1e-9
+            assert 0 < ahead <= 2e3 * node.logic.control_period + 1e-9
         else:
             assert ahead == 0.0
 
@@ -124,7 +124,7 @@ def test_predict_options_reach_the_controller() -> None:
         (["--scenario", "pick-place", "--no-predict"], False),
     ):
         node = make_node("m3p2i", ["--threads", "1", *argv], net.bus("c"))
-        assert isinstance(node, ControllerNode) and node.predict is on, argv
+        assert isinstance(node, ControllerNode) and node.logic.predict is on, argv
     for predict, passed in ((None, []), (False, ["--no-predict"]), (True, ["--predict"])):
         config = StackConfig("pick-place", "tcp/127.0.0.1:7447", clock="realtime", predict=predict)
         ctrl = dict(stack_commands(config, scenario_bundle("pick-place")))["m3p2i"]

@@ -373,11 +373,11 @@ def test_options_name_the_bad_field(tmp_path) -> None:  # type: ignore[no-untype
         net.bus("c"),
     )
     assert isinstance(node, ControllerNode)
-    cfg = node.scenario.cfg
+    cfg = node.logic.scenario.cfg
     assert isinstance(cfg, type(PP.cfg))
     assert cfg.sampling.fine_samples == 40 and cfg.weights.place == 12
     assert cfg.weights.reach == PP.cfg.weights.reach  # the rest default
-    assert node.spec["config"]["sampling"]["fine_samples"] == 40  # what workers rebuild
+    assert node.logic.spec["config"]["sampling"]["fine_samples"] == 40  # what workers rebuild
 
 
 def test_up_checks_the_scenario_config_at_start(capsys: pytest.CaptureFixture[str]) -> None:
