@@ -66,6 +66,9 @@ MESSAGE_ENCODING = "msgpack"
 #: The schemas' encoding: the messages' JSON Schema.
 SCHEMA_ENCODING = "jsonschema"
 _LIBRARY = "m3p2i-aip recorder (mcap-python)"
+#: Most seconds :meth:`Recorder.close` writes what is still queued (100,000 messages
+#: at most; about 0.2 ms each).
+DRAIN_S = 60.0
 
 
 @dataclass
@@ -174,10 +177,11 @@ class Recorder:
             self.stats.written[key] += 1
 
     def close(self) -> None:
-        """Unsubscribe (after the queued messages are written) and finish the file."""
+        """Unsubscribe, write every message that came before (a recorder that fell behind
+        on a busy host catches up: nothing new comes once unsubscribed) and finish the
+        file."""
         for sub in self._subs:
-            sub.wait_idle(5.0)
-            sub.close()
+            sub.close(drain_s=DRAIN_S)
         self._subs.clear()
         with self._lock:
             if self._writer is not None:

@@ -265,8 +265,10 @@ class Subscription:
         self._in_handler.release()
         return True
 
-    def close(self) -> None:
-        """Undeclare from the transport, then stop the worker thread.
+    def close(self, drain_s: float = 0.0) -> None:
+        """Undeclare from the transport, then stop the worker thread; with ``drain_s``,
+        the worker first handles what was delivered before (at most that long: nothing
+        new comes once undeclared), as a recorder must.
 
         Without a worker, wait for a handler call in progress on the
         transport's thread to return (unless called from that handler).
@@ -278,6 +280,8 @@ class Subscription:
             self._closer()
         finally:
             if self._worker is not None:
+                if drain_s > 0:
+                    self._worker.wait_idle(drain_s)
                 for item in self._worker.stop():
                     if self._on_leftover is not None:
                         self._on_leftover(item)

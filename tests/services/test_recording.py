@@ -123,7 +123,7 @@ def test_record_then_replay_gives_the_recorded_messages(tmp_path: Path) -> None:
         sent = replay(net.bus("replayer"), path, speed=4.0, keys=keys)
         assert set(sent.sent) == {KEYS.state, KEYS.plan}
         assert wait_for(lambda: len(answered) >= 5, timeout=30.0)
-        assert ctl.iterations >= 5
+        assert ctl.logic.iterations >= 5
     times = {round(s.sim_time, 6) for s in states}
     assert all(round(c.for_sim_time, 6) in times for c in answered)
     assert all(np.isfinite(c.ctrl).all() for c in answered)
@@ -144,3 +144,29 @@ def test_key_names_and_bad_speed(tmp_path: Path) -> None:
     assert list(read_recording(tmp_path / "empty.mcap")) == []
     with pytest.raises(ValueError, match="speed"):
         replay(net.bus("p"), tmp_path / "empty.mcap", speed=0.0)
+
+
+def test_a_recorder_behind_writes_everything_that_came_before_it_closes(tmp_path: Path) -> None:
+    """On a busy host the recorder falls behind; closing it writes what was queued (a
+    recording of an episode missed its last 0.4 s when close gave up after 5 s)."""
+    net = MemoryNetwork()
+    pub = net.bus("pub")
+    rec = Recorder(net.bus("rec"), tmp_path / "r.mcap", ["m3p2i/r1/**"])
+    on_sample = rec._on_sample
+
+    def behind(key: str, payload: bytes) -> None:  # a handler slower than the stream
+        time.sleep(0.025)
+        on_sample(key, payload)
+
+    rec._on_sample = behind  # type: ignore[method-assign]
+    rec.start()
+    state = State(
+        robot="r1", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8)
+    )
+    publisher = pub.publisher(KEYS.state, State)
+    n = 240  # 6 s of work queued: more than the 5 s close once waited
+    for i in range(n):
+        publisher.put(state.model_copy(update={"seq": i + 1, "sim_time": 0.01 * i}))
+    assert rec.written < n  # still behind when it is closed
+    rec.close()
+    assert rec.written == n
