@@ -160,9 +160,7 @@ def test_a_recorder_behind_writes_everything_that_came_before_it_closes(tmp_path
 
     rec._on_sample = behind  # type: ignore[method-assign]
     rec.start()
-    state = State(
-        robot="r1", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8)
-    )
+    state = State(robot="r1", scenario="push-pull", episode=1, qpos=np.zeros(9), qvel=np.zeros(8))
     publisher = pub.publisher(KEYS.state, State)
     n = 240  # 6 s of work queued: more than the 5 s close once waited
     for i in range(n):
