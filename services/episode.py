@@ -36,6 +36,7 @@ from ..schemas.messages import (
     ResetRequest,
     State,
 )
+from .episode_record import EpisodeRecord
 from .launcher import Stack
 from .runtime.bus import Bus, NoReplyError
 from .runtime.order import StreamOrder
@@ -72,9 +73,6 @@ class _Watch:
     done: bool = False
     abort: str | None = None
     foreign: int | None = None
-    plans: list[dict[str, Any]] = field(default_factory=list)
-    last_plan_keys: tuple[str, ...] = ()
-    seen: list[str] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -123,7 +121,8 @@ def follow_episode(
     or the episode does not end within its wall-time allowance.
     """
     rk = keys.RobotKeys(robot)
-    tracker = scenario.tracker()
+    record = EpisodeRecord(scenario)
+    tracker = record.tracker
     factor, done_value = scenario.done
     watch = _Watch()
     # subscribed before the reset, so that the episode's first messages (the
@@ -178,22 +177,9 @@ def follow_episode(
     def on_plan(msg: Plan) -> None:
         if msg.episode != watch.episode:
             return
-        ks = tuple(f"{a.action}({a.params})" for a in msg.alternatives)
+        specs = [(CostSpec(a.action, dict(a.params)), a.cost) for a in msg.alternatives]
         with watch.lock:
-            if ks == watch.last_plan_keys:
-                return
-            watch.last_plan_keys = ks
-            watch.plans.append(
-                {
-                    "time": round(msg.sim_time, 4),
-                    "alternatives": [
-                        {"action": a.action, "params": a.params, "cost": a.cost}
-                        for a in msg.alternatives
-                    ],
-                }
-            )
-            watch.seen.extend(a.action for a in msg.alternatives if a.action not in watch.seen)
-            tracker.on_plan([CostSpec(a.action, dict(a.params)) for a in msg.alternatives])
+            record.on_plan(msg.sim_time, specs)
 
     def on_disturbance(msg: Disturbance) -> None:
         with watch.lock:
@@ -293,7 +279,7 @@ def follow_episode(
                     line = _status_line(scenario, st, cs)
                     restarts = sum(stack.restarts.values()) if stack is not None else 0
                     status(f"{line} restarts={restarts}" if restarts else line)
-        doc = _result(scenario, episode, watch, tracker, hz, process, time.monotonic() - t_wall)
+        doc = _result(scenario, episode, watch, record, hz, process, time.monotonic() - t_wall)
         doc["restarts"] = stack.restarts if stack is not None else {}
         return doc
     finally:
@@ -305,7 +291,7 @@ def _result(
     scenario: Scenario,
     episode: StackEpisode,
     watch: _Watch,
-    tracker: Any,
+    record: EpisodeRecord,
     hz: list[float],
     process: Callable[[bool], None],
     wall: float,
@@ -325,7 +311,7 @@ def _result(
         raise EpisodeError("no state was received in the episode")
     process(True)
     with watch.lock:
-        fields = tracker.result(st, st)
+        fields = record.tracker.result(st, st)
         end = "success" if watch.done else watch.abort or "timeout"
         return {
             "scenario": scenario.name,
@@ -334,8 +320,8 @@ def _result(
             "time": round(st.sim_time, 4),
             **fields,
             "controller_hz_median": round(float(np.median(hz)), 2) if hz else 0.0,
-            "alternatives_seen": list(watch.seen),
-            "plans": list(watch.plans),
+            "alternatives_seen": list(record.seen),
+            "plans": list(record.plans),
             "end": end,
             "config": {
                 "case": episode.case,

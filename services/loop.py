@@ -28,6 +28,7 @@ from ..core.m3p2i.rollout import RolloutBackend
 from ..core.scenario import BoundSkills, FieldError, Scenario, World, state_message
 from ..core.types import Array, CostSpec, EnvState
 from ..schemas.messages import Observation, ResetRequest, State
+from .episode_record import EpisodeRecord
 from .plan_sources import PlanSource
 from .render.traces import BestSamples
 
@@ -148,7 +149,8 @@ def run_episode(
     world = scenario.new_world(request)
     observer = scenario.observer()
     schedule = scenario.disturbance_schedule(ROBOT)
-    tracker = scenario.tracker()
+    record = EpisodeRecord(scenario)
+    tracker = record.tracker
     ctrl = M3P2I(cc, seed=request.seed if seed is None else seed)
     own_backend = backend is None
     if backend is None:
@@ -161,11 +163,8 @@ def run_episode(
         seq += 1
         return state_message(world.read(), scenario.name, robot=ROBOT, seq=seq)
 
-    plans: list[dict[str, Any]] = []
-    seen: list[str] = []
     iter_ms: list[float] = []
     shares: list[dict[str, float]] = []
-    last_keys: tuple[str, ...] = ()
     success = False
     end = "timeout"
     state = read()
@@ -193,23 +192,9 @@ def run_episode(
                 log.warning("the plan source gave no alternatives at t=%.2f s", state.sim_time)
                 end = "no plan"
                 break
-            keys = tuple(s.key for s in specs)
-            if keys != last_keys:
-                plans.append(
-                    {
-                        "time": round(state.sim_time, 4),
-                        "obs": dict(obs),
-                        "alternatives": [
-                            {"action": s.action, "params": dict(s.params), "cost": s.action}
-                            for s in specs
-                        ],
-                    }
-                )
-                last_keys = keys
-                tracker.on_plan(specs)
+            record.on_plan(state.sim_time, [(s, s.action) for s in specs])
             sampled = scenario.sampled(specs)
             bound = scenario.skills(sampled)
-            seen.extend(a.key for a in bound.alternatives if a.key not in seen)
             evaluator: Evaluator = LocalEvaluator(
                 backend,
                 scenario.layout,
@@ -261,8 +246,8 @@ def run_episode(
         fields=tracker.result(success_state if success else state, final),
         controller_hz_median=round(1000.0 / med, 2) if med > 0 else 0.0,
         iteration_ms_median=round(med, 3),
-        alternatives_seen=seen,
-        plans=plans,
+        alternatives_seen=record.seen,
+        plans=record.plans,
         end=end,
         share_history=shares,
     )

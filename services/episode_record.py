@@ -1,0 +1,54 @@
+"""What an episode's result records, one mechanism for the in-process loop
+(services/loop.py) and the stack's follower (services/episode.py), so that the two
+cannot drift: the scenario's tracker, the plan changes and the alternatives seen
+(tests/stack/test_one_runner.py runs one episode both ways and compares the results
+field by field)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from ..core.scenario import EpisodeTracker, Scenario
+from ..core.types import CostSpec
+
+__all__ = ["EpisodeRecord"]
+
+
+class EpisodeRecord:
+    """One episode's record.
+
+    ``tracker``: the scenario's tracker (the runner feeds it the observations, shares
+    and disturbances; the plan changes come through :meth:`on_plan`); ``plans``: each
+    change of the plan, ``{"time" (sim s), "alternatives": [{"action", "params",
+    "cost"}]}``; ``seen``: the keys of every alternative the planner proposed, in the
+    order they first came.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.tracker: EpisodeTracker = scenario.tracker()
+        self.plans: list[dict[str, Any]] = []
+        self.seen: list[str] = []
+        self._keys: tuple[str, ...] = ()
+
+    def on_plan(self, sim_time: float, alternatives: Sequence[tuple[CostSpec, str]]) -> bool:
+        """A plan at ``sim_time`` (s): its alternatives (spec, cost name), best first.
+        Recorded, and shown to the tracker, when they differ from the plan before (an
+        idle plan has none); returns whether they did."""
+        specs = [spec for spec, _ in alternatives]
+        keys = tuple(s.key for s in specs)
+        if keys == self._keys:
+            return False
+        self._keys = keys
+        self.plans.append(
+            {
+                "time": round(sim_time, 4),
+                "alternatives": [
+                    {"action": s.action, "params": dict(s.params), "cost": cost}
+                    for s, cost in alternatives
+                ],
+            }
+        )
+        self.seen.extend(k for k in keys if k not in self.seen)
+        self.tracker.on_plan(specs)
+        return True
