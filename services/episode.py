@@ -311,6 +311,7 @@ def _result(
         raise EpisodeError("no state was received in the episode")
     process(True)
     with watch.lock:
+        record.end_at(st.sim_time)
         fields = record.tracker.result(st, st)
         end = "success" if watch.done else watch.abort or "timeout"
         return {

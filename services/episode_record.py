@@ -28,8 +28,22 @@ class EpisodeRecord:
     def __init__(self, scenario: Scenario) -> None:
         self.tracker: EpisodeTracker = scenario.tracker()
         self.plans: list[dict[str, Any]] = []
-        self.seen: list[str] = []
         self._keys: tuple[str, ...] = ()
+
+    @property
+    def seen(self) -> list[str]:
+        """The keys of the plans' alternatives, each once, in the order they came."""
+        keys = (
+            CostSpec(a["action"], a["params"]).key for p in self.plans for a in p["alternatives"]
+        )
+        return list(dict.fromkeys(keys))
+
+    def end_at(self, sim_time: float) -> None:
+        """The episode ended at ``sim_time`` (s): a plan made then or later is not part of
+        it (in process none is asked for; over the stack the planner answers the
+        observation that ended the episode, and that answer may come before the end is
+        seen)."""
+        self.plans = [p for p in self.plans if p["time"] < round(sim_time, 4)]
 
     def on_plan(self, sim_time: float, alternatives: Sequence[tuple[CostSpec, str]]) -> bool:
         """A plan at ``sim_time`` (s): its alternatives (spec, cost name), best first.
@@ -49,6 +63,5 @@ class EpisodeRecord:
                 ],
             }
         )
-        self.seen.extend(k for k in keys if k not in self.seen)
         self.tracker.on_plan(specs)
         return True

@@ -91,12 +91,7 @@ def episodes() -> dict[str, list[str]]:
 
 
 def _plans(doc: dict[str, Any]) -> list[dict[str, Any]]:
-    """Every plan change: its sim time and the (action, params) of each alternative.
-
-    An idle plan (no alternatives) at the episode's end is left out: over the
-    stack it may or may not arrive before the episode's follower stops.
-    """
-    end = doc.get("time", float("inf"))
+    """Every plan change: its sim time and the (action, params) of each alternative."""
     return [
         {
             "time": p["time"],
@@ -105,7 +100,6 @@ def _plans(doc: dict[str, Any]) -> list[dict[str, Any]]:
             ],
         }
         for p in doc.get("plans", [])
-        if p["alternatives"] or p["time"] < end
     ]
 
 
