@@ -415,7 +415,7 @@ class BridgeNode(Service):
             clamped = np.clip(ctrl, lo, hi)
             if not np.array_equal(clamped, ctrl):
                 self.clamped += 1
-                if self.clamped in (1, 10, 100) or self.clamped % 1000 == 0:
+                if self.log_limit.due("clamped", self.clamped) is not None:
                     self.log.warning("clamped a command to the limits (%d so far)", self.clamped)
                 cmd = cmd.model_copy(update={"ctrl": clamped})
         with self._cmd_came:
@@ -692,7 +692,7 @@ class BridgeNode(Service):
                     self.log.warning("no command for t=%.3f s: held and stepped", sim_time)
                 else:
                     self.republished += 1
-                    if self.republished in (1, 10, 100) or self.republished % 1000 == 0:
+                    if self.log_limit.due("republished", self.republished) is not None:
                         self.log.warning(
                             "no command for t=%.3f s within %.1f s: republishing (%d so far)",
                             sim_time,

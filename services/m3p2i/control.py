@@ -31,6 +31,7 @@ from ...core.m3p2i.rollout import advance_state
 from ...core.scenario import BoundSkills, Scenario, state_problem
 from ...core.types import Array, CostSpec
 from ...schemas.messages import Plan, PlanAlternative, State
+from ..runtime.dispatch import LogLimit
 from ..runtime.order import StreamOrder
 from .inspect import Capture, IterationRecord
 from .pool import WorkerPool
@@ -148,6 +149,7 @@ class ControlLogic:
         self._send = send
         self._refuse = refuse
         self.log = log
+        self._log_limit = LogLimit()  # a repeated warning: its first, then one a minute
         self._clock = clock
         self.controller = M3P2I(self.ccfg, seed=s.seed)
         self.spec = scenario_spec(scenario)
@@ -345,7 +347,7 @@ class ControlLogic:
             return self.iterate(state)
         except Exception as exc:
             self.skipped += 1
-            if self.skipped in (1, 10, 100) or self.skipped % 1000 == 0:
+            if self._log_limit.due("skipped", self.skipped) is not None:
                 self.log.exception(
                     "iteration at sim time %.3f failed (%d so far): %s",
                     state.sim_time, self.skipped, exc,
@@ -373,7 +375,7 @@ class ControlLogic:
                 remaining = deadline - self._clock()
                 if remaining <= 0:
                     self.sync_timeouts += 1
-                    if self.sync_timeouts in (1, 10, 100) or self.sync_timeouts % 1000 == 0:
+                    if self._log_limit.due("sync", self.sync_timeouts) is not None:
                         self.log.warning(
                             "no plan for t=%.3f s within %.2f s: using the last (%d so far)",
                             state.sim_time, self.settings.plan_sync_wait, self.sync_timeouts,

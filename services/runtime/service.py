@@ -97,7 +97,7 @@ class Service:
         self._started = False
         self._stopped = False
         self._refusals: dict[tuple[str, str], int] = {}
-        self.refusal_log = LogLimit()  # how often reject() logs one cause
+        self.log_limit = LogLimit()  # how often a repeated warning is logged, per cause
         self._refusals_lock = threading.Lock()
 
     @classmethod
@@ -139,7 +139,7 @@ class Service:
                 cause = "(other causes)"
             n = self._refusals.get((key, cause), 0) + 1
             self._refusals[(key, cause)] = n
-        due = self.refusal_log.due((key, cause), n)
+        due = self.log_limit.due((key, cause), n)
         if due is not None and n == 1:
             self.log.warning("refused a message on %s (1 of this kind): %s", key, reason)
         elif due is not None:

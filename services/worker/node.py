@@ -266,7 +266,7 @@ class WorkerNode(Service):
                 raise RequestRejectedError(f"groups: {exc}") from None
         except RequestRejectedError as exc:
             self.invalid += 1
-            if self.invalid in (1, 10, 100) or self.invalid % 1000 == 0:
+            if self.log_limit.due("invalid", self.invalid) is not None:
                 self.log.warning("rejected request (%d so far): %s", self.invalid, exc)
             raise
         groups = [

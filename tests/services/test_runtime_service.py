@@ -123,7 +123,7 @@ def test_a_repeated_refusal_logs_once_a_minute_and_counts_every_one(caplog) -> N
     now = [10_000]  # in hundredths of a second, exact
     node = Service(MemoryNetwork().bus("n"), "observer", robot="r1", health_period=0,
                    owns_bus=True)  # fmt: skip
-    node.refusal_log = LogLimit(60.0, clock=lambda: now[0] / 100)
+    node.log_limit = LogLimit(60.0, clock=lambda: now[0] / 100)
     key = node.keys.state
     with caplog.at_level(logging.WARNING):
         for i in range(5000):
