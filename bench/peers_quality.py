@@ -26,6 +26,7 @@ import numpy as np
 
 from ..core.m3p2i.rollout import RolloutBackend
 from ..core.scenario import Scenario
+from ..scenarios.addons import table_of
 from ..schemas.messages import ResetRequest
 from ..services.loop import EpisodeResult, run_episode
 from ..services.plan_sources import plan_source
@@ -38,7 +39,7 @@ __all__ = ["run_peers_quality"]
 
 def _row(scenario: Scenario, case: str, method: str, samples: int,
          results: list[EpisodeResult]) -> dict[str, Any]:  # fmt: skip
-    row = summarize(scenario.table, case, method, results)
+    row = summarize(table_of(scenario), case, method, results)
     row["samples_per_iteration"] = samples
     row["iteration_ms_median"] = float(np.median([r.iteration_ms_median for r in results]))
     row["times"] = [round(r.time, 3) if r.success else None for r in results]

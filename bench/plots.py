@@ -30,7 +30,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
-from ..core.scenario import Column, TableSpec
+from ..scenarios.addons import Column, TableSpec
 from ..services.render.episode import EpisodeLog
 
 __all__ = [

@@ -34,6 +34,7 @@ import numpy as np
 
 from ..core.m3p2i.controller import M3P2I
 from ..core.scenario import Scenario, state_message
+from ..scenarios.addons import speed_cases_of
 from ..scenarios.registry import DEFAULT_SCENARIO, get_scenario
 from ..schemas.keys import worker_key
 from ..schemas.messages import RolloutGroup, RolloutRequest, RolloutResult
@@ -83,7 +84,7 @@ def _workers(endpoint: str, pool: str, n: int) -> Iterator[list[subprocess.Popen
 
 def _problem(scenario: Scenario) -> dict[str, Any]:
     """The batch of the scenario's first speed case (push-pull: ``free``, push + pull)."""
-    case = next(iter(scenario.speed_cases().values()))
+    case = next(iter(speed_cases_of(scenario).values()))
     state = state_message(case.world.read(), scenario.name)
     state0 = scenario.rollout_state(state.qpos, state.qvel, state.sim_time)
     specs = scenario.sampled(case.specs)

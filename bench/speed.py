@@ -1,6 +1,6 @@
 """``m3p2i bench speed --scenario S``: controller iteration time against the physical limit.
 
-For each of the scenario's speed cases (``Scenario.speed_cases``: push-pull's
+For each of the scenario's speed cases (``speed_cases_of``: push-pull's
 ``free`` and ``contact``, pick-place's ``free``, ``holding`` and ``carry``;
 a world placed in a state and the plan sampled there) it measures the median
 controller iteration (sampling, rollouts, costs, update) and, in the same
@@ -34,8 +34,9 @@ import numpy as np
 from ..core.m3p2i.controller import M3P2I, Alternative
 from ..core.m3p2i.evaluate import LocalEvaluator
 from ..core.m3p2i.rollout import RolloutBackend
-from ..core.scenario import Scenario, SpeedCase, state_message
+from ..core.scenario import Scenario, state_message
 from ..core.types import Array, CostFn, EnvState
+from ..scenarios.addons import SpeedCase, speed_cases_of
 from .peers import PEERS, PythonLoopEvaluator, TorchMppi, torch_missing
 from .progress import Progress
 
@@ -207,7 +208,7 @@ def run_speed(
         "threads": n,
         "cores": os.cpu_count() or 1,
     }
-    cases = scenario.speed_cases()
+    cases = speed_cases_of(scenario)
     progress = Progress(
         len(cases) * (iterations + WARMUP), f"bench speed {scenario.name}", file=sys.stderr,
         every=5.0,

@@ -1,6 +1,6 @@
 """``m3p2i bench table1`` / ``table2`` / ``table <scenario>``: a scenario's results table.
 
-The table is the scenario's data (``Scenario.table``: cases, methods, columns,
+The table is the scenario's data (``table_of``, the scenario's ``table``: cases, methods, columns,
 the paper's numbers); Table I is push-pull's and Table II pick-place's.
 Cases x methods x N seeded trials; trial i of a case uses seed ``first_seed +
 i`` for the start (the same starts for every method) and for the controller,
@@ -25,7 +25,8 @@ import numpy as np
 from pydantic import JsonValue
 
 from ..core.m3p2i.rollout import RolloutBackend
-from ..core.scenario import Column, Scenario, TableSpec
+from ..core.scenario import Scenario
+from ..scenarios.addons import Column, TableSpec, table_of
 from ..schemas.messages import ResetRequest
 from ..services.loop import EpisodeResult, run_episode
 from ..services.plan_sources import plan_source
@@ -128,7 +129,7 @@ def run_table(
     trials use seeds ``first_seed .. first_seed + trials - 1`` (to shard a long
     table across machines or re-run a range).
     """
-    table = scenario.table
+    table = table_of(scenario)
     cases = tuple(cases or table.default_cases)
     methods = tuple(methods or table.default_methods)
     if transport not in TRANSPORTS:

@@ -1,7 +1,7 @@
 """``m3p2i export world <scenario> --case C --seed N -o FILE``: one episode's world as MJCF.
 
 For a bridge written without this package (``examples/minimal_bridge.py``, or
-one in another language): the scenario's world model (``Scenario.export_world``)
+one in another language): the scenario's world model (``export_world_of``)
 with the episode's start applied as the keyframe ``m3p2i.start``, and in the
 model's ``<custom>`` section what such a bridge needs to publish States and
 answer resets (MuJoCo reads them as ``model.text(...)`` / ``model.numeric(...)``):
@@ -38,7 +38,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ..core.scenario import FieldError, Scenario, WorldFile
+from ..core.scenario import FieldError, Scenario
+from ..scenarios.addons import WorldFile, export_world_of
 from ..schemas.version import SCHEMA_VERSION
 from .errors import UsageError
 from .run import episode_request
@@ -124,7 +125,7 @@ def cmd_export(args: argparse.Namespace, flags: ScenarioFlags | None) -> int:
     scenario = flags.scenario
     request = episode_request(scenario, args.case, args.seed, flags.episode_options(args))
     try:
-        wf = scenario.export_world(request)
+        wf = export_world_of(scenario, request)
     except FieldError as exc:
         raise UsageError(exc.field, exc.reason) from None
     text = world_mjcf(

@@ -18,6 +18,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from ..core.scenario import Scenario
+from ..scenarios.addons import table_of
 from ..scenarios.registry import (
     DEFAULT_SCENARIO,
     PAPER_TABLES,
@@ -41,7 +42,7 @@ def _scenario_at(argv: Sequence[str], index: int) -> Scenario | None:
 
 
 def _add_table(p: argparse.ArgumentParser, scenario: Scenario | None) -> ScenarioFlags | None:
-    table = scenario.table if scenario is not None else None
+    table = table_of(scenario) if scenario is not None else None
     p.add_argument("--trials", type=int, default=table.trials if table else 20)
     p.add_argument("--out", type=Path, default=None, help="results directory")
     cases = ",".join(table.default_cases) if table else ""
@@ -197,7 +198,7 @@ def _cmd_table(args: argparse.Namespace, flags: ScenarioFlags | None) -> int:
         from ..bench.plots import plots_from_results
 
         name = args.bench if args.bench != "table" else name
-        for path in plots_from_results(scenario.table, out, args.plots, name):
+        for path in plots_from_results(table_of(scenario), out, args.plots, name):
             print(f"plot: {path}")
     return 0 if rows else 1
 

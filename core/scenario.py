@@ -1,13 +1,14 @@
-"""The scenario contract: everything the loop, the nodes, the CLI and the benchmarks
-need from a scenario, as one typed Protocol.
+"""The scenario contract: what the loop, the nodes and the CLI need from every scenario,
+as one typed Protocol.
 
-A scenario bundle (``scenarios/<name>/``) implements :class:`Scenario`; the
-registry (``scenarios/registry.py``) is the only table of names. Nothing
-above this layer knows a scenario by name: the in-process episode loop, the
-sim bridge, the observer, planner, controller, worker and disturbance nodes,
-``m3p2i run`` / ``up`` and the table and speed benchmarks all go through
-these members. ``scenarios.base.ScenarioBase`` gives the optional parts
-defaults, so that a small scenario is a few dozen lines.
+A scenario bundle (``scenarios/<name>/``) implements :class:`Scenario`: its world,
+rollout model, costs and alternatives, observer, planner task and cases; the
+registry (``scenarios/registry.py``) is the only table of names, and nothing above
+this layer knows a scenario by name. ``scenarios.base.ScenarioBase`` gives the
+optional members defaults, so that a small scenario is a few dozen lines. What only
+some scenarios have (the paper's results table, a scene of their own to draw, speed
+cases, a world to export) are add-on protocols in ``scenarios/addons``, checked with
+``isinstance`` as :class:`BrakingWorld` is.
 
 The world side speaks the wire types (:class:`~m3p2i_aip.schemas.messages.State`,
 ``ResetRequest``, ``Disturbance``), the lowest layer, so that an episode in
@@ -20,8 +21,8 @@ Units: metres, radians, seconds.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import mujoco
 import numpy as np
@@ -37,24 +38,16 @@ from .types import Array, CostFn, CostSpec, EnvState, SensorLayout, Trajectory
 __all__ = [
     "BoundSkills",
     "BrakingWorld",
-    "Column",
     "DisturbanceSchedule",
     "EpisodeTracker",
     "FieldError",
     "FixedPlan",
-    "Marker",
-    "PoseFn",
     "Reading",
     "Scenario",
     "ScenarioConfig",
-    "SceneView",
-    "SpeedCase",
     "StateObservationError",
     "StateObserver",
-    "TableSpec",
-    "ViewCamera",
     "World",
-    "WorldFile",
     "state_message",
     "state_problem",
 ]
@@ -125,31 +118,6 @@ class BrakingWorld(World, Protocol):
         """Step ``duration`` s with ``hold`` (nu,), the robot's drives braking at their
         force limit until it stands (see :class:`~.brake.VelocityBrake`)."""
         ...
-
-
-@dataclass(frozen=True)
-class WorldFile:
-    """One episode's world for a bridge written without this package (``m3p2i export
-    world``): a MuJoCo model it steps, the start, and how its States are made.
-
-    mjcf: the world model (MJCF text), stepped at its own timestep with ``data.ctrl``
-    the command; qpos (nq,), qvel (nv,), mocap_pos (nmocap, 3), mocap_quat
-    (nmocap, 4): the start; ctrl_hold (nu,): the command that holds the robot
-    still; constants: State extras that stay as they are for the episode (name ->
-    array); qpos_extras: State extras that are a slice of qpos (name -> (start,
-    stop)); notes: what the file's world leaves out of the scenario's (e.g. a
-    moving obstacle parked).
-    """
-
-    mjcf: str
-    qpos: Array
-    qvel: Array
-    mocap_pos: Array
-    mocap_quat: Array
-    ctrl_hold: Array
-    constants: Mapping[str, Array] = field(default_factory=dict)
-    qpos_extras: Mapping[str, tuple[int, int]] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
 
 
 def state_message(
@@ -261,99 +229,6 @@ class FixedPlan:
     actions: tuple[tuple[str, Mapping[str, ParamValue]], ...]
 
 
-@dataclass(frozen=True)
-class Column:
-    """One column of a scenario's results table.
-
-    field: the result field; agg: ``mean_std`` (mean (std) over all trials),
-    ``mean_std_ok`` (over the successful ones), ``sum``, ``count`` (trials
-    whose field equals ``value``) or ``count_ok`` (successful trials whose field
-    equals ``value``); label: the column's heading.
-    """
-
-    label: str
-    field: str
-    agg: Literal["mean_std", "mean_std_ok", "sum", "count", "count_ok"] = "mean_std"
-    value: object = None
-
-
-@dataclass(frozen=True)
-class TableSpec:
-    """A scenario's results table beside the paper's (``bench table1`` / ``table2``).
-
-    paper: ``(case, method) -> {column label: the paper's entry}``; ``paper_method``
-    maps one of our methods to the paper's (``aip`` is the paper's multi-modal);
-    ``paper_columns`` maps a paper entry not named like one of our columns to the
-    column it is a value of (Table II: ``RL`` -> ``pos error``), for the figures.
-    """
-
-    title: str
-    cases: tuple[str, ...]
-    methods: tuple[str, ...]
-    default_cases: tuple[str, ...]
-    default_methods: tuple[str, ...]
-    trials: int
-    columns: tuple[Column, ...]
-    paper: Mapping[tuple[str, str], Mapping[str, str]] = field(default_factory=dict)
-    paper_method: Mapping[str, str] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
-    paper_columns: Mapping[str, str] = field(default_factory=dict)
-
-
-@dataclass
-class SpeedCase:
-    """A state of ``bench speed``: a world placed there and the plan to sample in it."""
-
-    world: World
-    specs: tuple[CostSpec, ...]
-
-
-@dataclass(frozen=True)
-class Marker:
-    """A point of a MuJoCo model the renderers follow: a site or a body, by name or id."""
-
-    kind: Literal["site", "body"]
-    ref: str | int
-
-
-@dataclass(frozen=True)
-class ViewCamera:
-    """A free camera: the point looked at (3,) m, distance m, azimuth and elevation in
-    degrees (MuJoCo's ``mjvCamera`` convention)."""
-
-    lookat: tuple[float, float, float]
-    distance: float
-    azimuth: float = 90.0
-    elevation: float = -45.0
-
-
-#: Writes a State of the scenario into a view model and its data (qpos, mocap bodies,
-#: markers such as the goal); the caller runs the kinematics.
-PoseFn = Callable[[mujoco.MjModel, mujoco.MjData, State], None]
-
-
-@dataclass
-class SceneView:
-    """What the video, the live view and the episode plot draw of a scenario.
-
-    model: a model of the world to draw (the caller's own copy: ``pose`` may move
-    its markers); pose: a State into that model; traces: points of the *rollout*
-    model drawn along each alternative's best rollout (the first one the most
-    visible); tracks: points of ``model`` whose path the episode plot draws;
-    camera: the video's camera; plane: the two world axes (0 x, 1 y, 2 z) of the
-    episode plot's trajectory panel; window: that panel's ((lo, hi), (lo, hi)) in m
-    (None: the paths and the scene's outlines).
-    """
-
-    model: mujoco.MjModel
-    pose: PoseFn
-    traces: tuple[Marker, ...] = ()
-    tracks: tuple[Marker, ...] = ()
-    camera: ViewCamera = ViewCamera((0.0, 0.0, 0.0), 3.0)
-    plane: tuple[int, int] = (0, 1)
-    window: tuple[tuple[float, float], tuple[float, float]] | None = None
-
-
 @runtime_checkable
 class Scenario(Protocol):
     """A scenario bundle (see the module docstring)."""
@@ -438,11 +313,6 @@ class Scenario(Protocol):
         ...
 
     @property
-    def table(self) -> TableSpec:
-        """The results table of ``bench table1`` / ``table2`` / ``table``."""
-        ...
-
-    @property
     def result_line_fields(self) -> tuple[str, ...]:
         """Result fields printed on the result line after the common ones."""
         ...
@@ -471,12 +341,6 @@ class Scenario(Protocol):
     def settle(self) -> tuple[Array, float] | None:
         """In-process, after success: the command (nu,) held for the duration (s)
         before the final State is read (pick-place: the gripper open, at rest), or None."""
-        ...
-
-    def export_world(self, request: ResetRequest) -> WorldFile:
-        """The world of ``request``'s episode as a :class:`WorldFile`, for a bridge written
-        without this package; :class:`FieldError` for a bad request, or (field
-        ``scenario``) when the scenario's world is more than a model can say."""
         ...
 
     # -- controller -----------------------------------------------------------------
@@ -545,13 +409,4 @@ class Scenario(Protocol):
 
     def status(self, state: State) -> str:
         """The scenario's part of a progress or status line."""
-        ...
-
-    def scene_view(self) -> SceneView:
-        """A fresh :class:`SceneView` (its own model) for the renderers."""
-        ...
-
-    # -- benchmarks -----------------------------------------------------------------
-    def speed_cases(self) -> dict[str, SpeedCase]:
-        """The states ``bench speed`` times, by name."""
         ...

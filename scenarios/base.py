@@ -4,15 +4,15 @@ A bundle subclasses :class:`ScenarioBase` with its config model and start type,
 builds its rollout model in ``__init__`` and implements :meth:`start`,
 :meth:`world_of`, :meth:`observer` and :meth:`task`; everything else of
 :class:`~m3p2i_aip.core.scenario.Scenario` has a default here (no disturbances,
-no fixed plans, actions resolved with their own parameters, a results table of
-success and time, ``bench speed`` from the default case's start). The
+no fixed plans, actions resolved with their own parameters). The add-ons of
+``scenarios/addons`` (results table, scene view, speed cases, world export) are
+members a bundle adds when it has them. The
 registry (``registry.py``) checks at load time that a bundle is a
 ``Scenario``.
 """
 
 from __future__ import annotations
 
-import copy
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from typing import ClassVar, Generic, TypeVar, cast
@@ -21,35 +21,25 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from ..core.aip.agent import AipAgent
 from ..core.aip.interface import PlanInterface, passthrough_builder
-from ..core.aip.selection import plan_alternatives
 from ..core.aip.templates import TaskSpec
 from ..core.m3p2i.controller import Alternative
 from ..core.m3p2i.rollout import state_from
 from ..core.scenario import (
     BoundSkills,
-    Column,
     DisturbanceSchedule,
     EpisodeTracker,
     FieldError,
     FixedPlan,
-    Marker,
     Scenario,
     ScenarioConfig,
-    SceneView,
-    SpeedCase,
     StateObserver,
-    TableSpec,
-    ViewCamera,
     World,
-    WorldFile,
-    state_message,
 )
 from ..core.types import Array, CostFn, CostSpec, EnvState, SensorLayout, Trajectory
 from ..schemas.messages import Disturbance, ResetRequest, State
 
-__all__ = ["NoOptions", "NoTracker", "ScenarioBase", "copy_qpos", "merge_config"]
+__all__ = ["NoOptions", "NoTracker", "ScenarioBase", "merge_config"]
 
 C = TypeVar("C", bound=ScenarioConfig)
 StartT = TypeVar("StartT")
@@ -58,14 +48,6 @@ O = TypeVar("O", bound=BaseModel)  # noqa: E741
 
 #: Velocity dofs of a MuJoCo joint by type (free, ball, slide, hinge).
 _JOINT_DOFS = {0: 6, 1: 3, 2: 1, 3: 1}
-
-
-def copy_qpos(model: mujoco.MjModel, data: mujoco.MjData, state: State) -> None:
-    """A State whose qpos is ``model``'s, written into ``data``; ValueError otherwise."""
-    if state.qpos.shape != (model.nq,):
-        raise ValueError(f"the view model has nq {model.nq}, the State qpos {state.qpos.shape}")
-    data.qpos[:] = state.qpos
-    data.time = state.sim_time
 
 
 class NoOptions(BaseModel):
@@ -206,13 +188,6 @@ class ScenarioBase(ABC, Generic[C, StartT]):
     def settle(self) -> tuple[Array, float] | None:
         return None
 
-    def export_world(self, request: ResetRequest) -> WorldFile:
-        """Refused by default (field ``scenario``): a bundle whose world is its MuJoCo
-        model and a start overrides this."""
-        self.check_request(request)
-        raise FieldError("scenario", f"{self.name} cannot export its world yet "
-                         "(Scenario.export_world)")  # fmt: skip
-
     # -- controller -----------------------------------------------------------------
     def rollout_state(self, qpos: Array, qvel: Array, time: float) -> Array:
         """The world's qpos and qvel copied into a rollout state (the same joint layout)."""
@@ -293,41 +268,3 @@ class ScenarioBase(ABC, Generic[C, StartT]):
 
     def status(self, state: State) -> str:
         return ""
-
-    def scene_view(self) -> SceneView:
-        """The rollout model drawn at the State's qpos (the default world has its joint
-        layout, see :attr:`state_size`), the first body traced, the camera on its extent."""
-        model = copy.deepcopy(self.rollout_model)
-        traces = (Marker("body", 1),) if model.nbody > 1 else ()
-        center = tuple(float(x) for x in model.stat.center)
-        distance = max(4.0, 3.0 * float(model.stat.extent))
-        camera = ViewCamera((center[0], center[1], center[2]), distance, elevation=-60.0)
-        return SceneView(model, copy_qpos, traces, traces, camera)
-
-    # -- benchmarks -----------------------------------------------------------------
-    @property
-    def table(self) -> TableSpec:
-        """Success and time per case for the planner and every fixed plan."""
-        methods = ("aip", *self.fixed_plans)
-        return TableSpec(
-            title=f"{self.name}",
-            cases=self.cases,
-            methods=methods,
-            default_cases=self.cases,
-            default_methods=methods,
-            trials=20,
-            columns=(Column("time s", "time", "mean_std_ok"),),
-        )
-
-    def speed_cases(self) -> dict[str, SpeedCase]:
-        """The default case's start (seed 0) with the planner's first plan there."""
-        request = ResetRequest(scenario=self.name, case=self.default_case, seed=0)
-        world = self.new_world(request)
-        state = state_message(world.read(), self.name)
-        observer = self.observer()
-        agent = AipAgent(self.task())
-        agent.observe(observer(state))
-        extras = observer.planner_extras(state)
-        interface = self.plan_interface(lambda: extras)
-        specs = interface.resolve_all(plan_alternatives(agent).alternatives)
-        return {"start": SpeedCase(world, tuple(specs))}

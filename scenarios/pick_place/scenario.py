@@ -56,17 +56,14 @@ from ...core.m3p2i.controller import Alternative
 from ...core.m3p2i.rollout import sensor_layout
 from ...core.scenario import (
     BoundSkills,
-    Column,
     DisturbanceSchedule,
     EpisodeTracker,
     FieldError,
     ScenarioConfig,
-    SceneView,
-    SpeedCase,
-    TableSpec,
 )
 from ...core.types import Array, CostFn, CostSpec, EnvState, Trajectory
 from ...schemas.messages import Disturbance, ResetRequest, State
+from ..addons import Column, SceneView, SpeedCase, TableSpec
 from ..base import ScenarioBase
 from .actions import task_spec
 from .arm import FINGER_JOINTS, HOME_Q, ArmConfig

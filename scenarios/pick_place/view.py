@@ -14,8 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ...core.scenario import Marker, SceneView, ViewCamera
 from ...schemas.messages import State
+from ..addons import Marker, SceneView, ViewCamera
 from .arm import EE_SITE, ArmConfig
 from .scene import CUBE_A, CUBE_B, STICK, SceneConfig, build_world_model
 

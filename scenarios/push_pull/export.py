@@ -1,4 +1,4 @@
-"""Push-pull's world as a :class:`~m3p2i_aip.core.scenario.WorldFile` (``m3p2i export world``).
+"""Push-pull's world as a :class:`~m3p2i_aip.scenarios.addons.WorldFile` (``m3p2i export world``).
 
 The world model (:func:`.model.build_mjcf`, variant ``world``, with the
 episode's goal marker) and the start of the episode, with the moving obstacle
@@ -18,7 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ...core.scenario import WorldFile
+from ..addons import WorldFile
 from .cases import Start
 from .config import ArenaConfig
 from .model import build_mjcf

@@ -21,19 +21,15 @@ from ...core.m3p2i.controller import Alternative
 from ...core.m3p2i.rollout import state_from
 from ...core.scenario import (
     BoundSkills,
-    Column,
     EpisodeTracker,
     FieldError,
     FixedPlan,
     ScenarioConfig,
-    SceneView,
-    SpeedCase,
-    TableSpec,
     World,
-    WorldFile,
 )
 from ...core.types import Array, CostFn, CostSpec, EnvState, SensorLayout, Trajectory
 from ...schemas.messages import ResetRequest, State
+from ..addons import Column, SceneView, SpeedCase, TableSpec, WorldFile
 from ..base import ScenarioBase
 from ..rotations import yaw_of
 from .actions import task_spec

@@ -12,8 +12,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from ...core.scenario import Marker, SceneView, ViewCamera
 from ...schemas.messages import State
+from ..addons import Marker, SceneView, ViewCamera
 from .config import ArenaConfig
 from .model import build_spec
 

@@ -2,7 +2,7 @@
 the best rollout of each alternative drawn in its colour and the plan, the weight shares
 and the sim time written on the frame.
 
-The scene is the scenario's :class:`~m3p2i_aip.core.scenario.SceneView` posed from a
+The scene is the scenario's :class:`~m3p2i_aip.scenarios.addons.SceneView` posed from a
 State; the rollouts are capsule segments added to MuJoCo's scene (their radius a
 fixed fraction of the camera distance, so they read the same in an 8 m arena and
 over a table); the text is drawn with Pillow's bundled font. Units: metres.

@@ -1,4 +1,4 @@
-"""A scenario's :class:`~m3p2i_aip.core.scenario.SceneView` with its own MjData: a State
+"""A scenario's :class:`~m3p2i_aip.scenarios.addons.SceneView` with its own MjData: a State
 in, the kinematics run, marker positions and geom poses out (the video, the live view
 and the episode plot read the scene through this)."""
 
@@ -9,8 +9,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ...core.scenario import Marker, Scenario, SceneView
+from ...core.scenario import Scenario
 from ...core.types import Array
+from ...scenarios.addons import Marker, SceneView, scene_view_of
 from ...schemas.messages import State
 
 __all__ = ["MarkerRef", "ViewScene", "marker_name", "resolve"]
@@ -56,7 +57,7 @@ class ViewScene:
     """The view model of a scenario posed from States (one per renderer: it owns its data)."""
 
     def __init__(self, scenario: Scenario, view: SceneView | None = None) -> None:
-        self.view = view if view is not None else scenario.scene_view()
+        self.view = view if view is not None else scene_view_of(scenario)
         self.model = self.view.model
         self.data = mujoco.MjData(self.model)
         self.tracks = [resolve(self.model, m) for m in self.view.tracks]

@@ -18,6 +18,7 @@ import numpy as np
 from ...core.m3p2i.controller import Evaluation, Evaluator, Group
 from ...core.scenario import Scenario
 from ...core.types import Array
+from ...scenarios.addons import scene_view_of
 from ...schemas.messages import State
 from .scene import MarkerRef, resolve
 
@@ -67,7 +68,7 @@ class TraceRoller:
         self.data = mujoco.MjData(self.model)
         cc = scenario.cfg.controller
         self.substeps = max(1, int(round(cc.dt / float(self.model.opt.timestep))))
-        view = scenario.scene_view()
+        view = scene_view_of(scenario)
         self.markers: list[MarkerRef] = [resolve(self.model, m) for m in view.traces]
 
     def _points(self) -> Array:

@@ -19,6 +19,7 @@ from m3p2i_aip.core.m3p2i.evaluate import LocalEvaluator
 from m3p2i_aip.core.m3p2i.rollout import RolloutBackend
 from m3p2i_aip.core.scenario import FieldError, Scenario, state_message
 from m3p2i_aip.core.types import Trajectory
+from m3p2i_aip.scenarios.addons import export_world_of, scene_view_of, speed_cases_of
 from m3p2i_aip.scenarios.registry import BUILTIN, get_scenario
 from m3p2i_aip.schemas import ResetRequest
 
@@ -54,7 +55,7 @@ def test_a_world_of_every_case_publishes_its_state_size(name: str) -> None:
 def test_the_cost_terms_add_up_to_the_cost_the_controller_weighs(name: str) -> None:
     scenario = _scenario(name)
     c = scenario.cfg.controller
-    cases = scenario.speed_cases()
+    cases = speed_cases_of(scenario)
     assert cases, "bench speed needs at least one case"
     for case_name, case in cases.items():
         state = state_message(case.world.read(), scenario.name)
@@ -92,11 +93,11 @@ def test_the_cost_terms_add_up_to_the_cost_the_controller_weighs(name: str) -> N
 @pytest.mark.parametrize("name", NAMES)
 def test_the_scene_view_and_the_world_export_run(name: str) -> None:
     scenario = _scenario(name)
-    view = scenario.scene_view()
+    view = scene_view_of(scenario)
     assert view is not None
     request = ResetRequest(scenario=scenario.name, case=scenario.default_case)
     try:
-        exported = scenario.export_world(request)
+        exported = export_world_of(scenario, request)
     except FieldError as exc:
         assert exc.field == "scenario", exc
         return

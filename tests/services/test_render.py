@@ -13,6 +13,7 @@ from m3p2i_aip.bench.plots import paper_value, table_figure
 from m3p2i_aip.cli.main import main
 from m3p2i_aip.core.m3p2i.controller import Group
 from m3p2i_aip.core.types import CostSpec
+from m3p2i_aip.scenarios.addons import scene_view_of
 from m3p2i_aip.scenarios.base import ScenarioBase
 from m3p2i_aip.services.render.episode import EpisodeLogger, EpisodeVideo, Frame
 from m3p2i_aip.services.render.footprint import _hull
@@ -79,7 +80,7 @@ def test_every_scenario_renders_a_frame_with_traces(name: str) -> None:
     u = np.tile((np.asarray(cc.u_max) + np.asarray(cc.u_min)) / 2 + 0.3 * np.asarray(cc.u_max),
                 (cc.horizon, 1))  # fmt: skip
     paths = roller.roll(state, {"a": u})
-    n = len(scenario.scene_view().traces)
+    n = len(scene_view_of(scenario).traces)
     assert paths["a"].shape == (n, cc.horizon + 1, 3) and np.isfinite(paths["a"]).all()
     # the same path again from rollout-model positions (what controller/state sends)
     m, d = scenario.rollout_model, mujoco.MjData(scenario.rollout_model)
