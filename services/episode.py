@@ -63,20 +63,6 @@ class StackEpisode:
     options: Mapping[str, JsonValue] = field(default_factory=dict)
 
 
-@dataclass
-class _Watch:
-    episode: int = -1
-    state: State | None = None
-    goal_time: float | None = None
-    recent: dict[float, State] = field(default_factory=dict)
-    pending: deque[Observation] = field(default_factory=deque)
-    done: bool = False
-    abort: str | None = None
-    foreign: int | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
-    changed: threading.Event = field(default_factory=threading.Event)
-
-
 def _shares(cs: ControllerState) -> dict[str, float]:
     return {
         CostSpec(a.action, dict(a.params)).key: float(w)
@@ -120,146 +106,192 @@ def follow_episode(
     :class:`EpisodeError` when the reset is refused, a service of ``stack`` dies
     or the episode does not end within its wall-time allowance.
     """
-    rk = keys.RobotKeys(robot)
-    record = EpisodeRecord(scenario)
-    tracker = record.tracker
-    factor, done_value = scenario.done
-    watch = _Watch()
-    # subscribed before the reset, so that the episode's first messages (the
-    # plan of t = 0) are not missed: until the reply names the episode they are
-    # kept, then replayed in order (the gate serialises the handlers)
-    gate = threading.Lock()
-    early: list[tuple[Callable[[Any], None], Any]] = []
+    follower = _Follower(bus, robot, scenario, on_state, on_observation)
+    follower.reset(episode)
+    try:
+        t_wall = time.monotonic()
+        hz = follower.follow(episode, stack, status)
+        doc = follower.result(episode, hz, time.monotonic() - t_wall)
+        doc["restarts"] = stack.restarts if stack is not None else {}
+        return doc
+    finally:
+        follower.close()
 
-    def gated(handler: Callable[[Any], None]) -> Callable[[Any], None]:
+
+class _Follower:
+    """One episode's messages, gathered on the subscriptions' threads (under ``lock``)
+    and matched in order: each Observation with the State it was computed from goes to
+    the episode's :class:`EpisodeRecord`."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        robot: str,
+        scenario: Scenario,
+        on_state: Callable[[State], None] | None,
+        on_observation: Callable[[Observation], None] | None,
+    ) -> None:
+        self.bus, self.robot, self.scenario = bus, robot, scenario
+        self.keys = keys.RobotKeys(robot)
+        self.record = EpisodeRecord(scenario)
+        self.on_state, self.on_observation = on_state, on_observation
+        self.episode = -1  # until the reset's reply names it
+        self.state: State | None = None  # the newest
+        self.recent: dict[float, State] = {}  # by sim_key, the last 256
+        self.pending: deque[Observation] = deque()  # not matched with their State yet
+        self.goal_time: float | None = None  # sim_key of the first done observation
+        self.foreign: int | None = None  # an episode someone else reset the bridge to
+        self.lock = threading.Lock()
+        self.changed = threading.Event()
+        self.order = StreamOrder()
+        # subscribed before the reset, so that the episode's first messages (the plan
+        # of t = 0) are not missed: until the reply names the episode they are kept,
+        # then replayed in order (the gate serialises the handlers)
+        self.gate = threading.Lock()
+        self.early: list[tuple[Callable[[Any], None], Any]] = []
+        rk = self.keys
+        self.subs = [
+            bus.subscribe(rk.state_paced, State, self._gated(self._on_state), queue_size=256),
+            bus.subscribe(rk.observation, Observation, self._gated(self._on_obs), queue_size=256),
+            bus.subscribe(rk.plan, Plan, self._gated(self._on_plan)),
+            bus.subscribe(rk.disturbance, Disturbance, self._gated(self._on_disturbance)),
+        ]
+
+    def close(self) -> None:
+        for sub in self.subs:
+            sub.close()
+
+    # -- the subscriptions' handlers ---------------------------------------------------
+    def _gated(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
         def run(msg: Any) -> None:
-            if msg.robot != robot:  # put on our key by another robot's client: not ours
+            if msg.robot != self.robot:  # put on our key by another robot's client
                 return
-            with gate:
-                if watch.episode < 0:
-                    early.append((handler, msg))
+            with self.gate:
+                if self.episode < 0:
+                    self.early.append((handler, msg))
                     return
                 handler(msg)
 
         return run
 
-    order = StreamOrder()
-
-    def on_state_msg(msg: State) -> None:
-        if msg.episode != watch.episode:
-            if watch.episode >= 0 and msg.episode > watch.episode and watch.foreign is None:
-                watch.foreign = msg.episode  # someone else reset the bridge
-                watch.changed.set()
+    def _on_state(self, msg: State) -> None:
+        if msg.episode != self.episode:
+            if self.episode >= 0 and msg.episode > self.episode and self.foreign is None:
+                self.foreign = msg.episode  # someone else reset the bridge
+                self.changed.set()
             return
-        if order.stale(msg.episode, msg.sim_time, msg.wall_time) is not None:
+        if self.order.stale(msg.episode, msg.sim_time, msg.wall_time) is not None:
             return  # replayed or overtaken (the services drop it too)
-        if on_state is not None:
-            on_state(msg)
-        with watch.lock:
-            watch.state = msg
-            watch.recent[sim_key(msg.sim_time)] = msg
-            if len(watch.recent) > 256:
-                del watch.recent[min(watch.recent)]
-        watch.changed.set()
+        if self.on_state is not None:
+            self.on_state(msg)
+        with self.lock:
+            self.state = msg
+            self.recent[sim_key(msg.sim_time)] = msg
+            if len(self.recent) > 256:
+                del self.recent[min(self.recent)]
+        self.changed.set()
 
-    def on_obs(msg: Observation) -> None:
-        if msg.episode != watch.episode:
+    def _on_obs(self, msg: Observation) -> None:
+        if msg.episode != self.episode:
             return
-        if on_observation is not None:
-            on_observation(msg)
-        with watch.lock:
-            watch.pending.append(msg)
-            if msg.values.get(factor) == done_value and not watch.done:
-                watch.goal_time = sim_key(msg.sim_time)  # the episode ends at this state
-                watch.done = True
-        watch.changed.set()
+        if self.on_observation is not None:
+            self.on_observation(msg)
+        factor, done_value = self.scenario.done
+        with self.lock:
+            self.pending.append(msg)
+            if msg.values.get(factor) == done_value and self.goal_time is None:
+                self.goal_time = sim_key(msg.sim_time)  # the episode ends at this state
+        self.changed.set()
 
-    def on_plan(msg: Plan) -> None:
-        if msg.episode != watch.episode:
+    def _on_plan(self, msg: Plan) -> None:
+        if msg.episode != self.episode:
             return
         specs = [(CostSpec(a.action, dict(a.params)), a.cost) for a in msg.alternatives]
-        with watch.lock:
-            record.on_plan(msg.sim_time, specs)
+        with self.lock:
+            self.record.on_plan(msg.sim_time, specs)
 
-    def on_disturbance(msg: Disturbance) -> None:
-        with watch.lock:
-            tracker.on_disturbance(msg)
+    def _on_disturbance(self, msg: Disturbance) -> None:
+        with self.lock:
+            self.record.tracker.on_disturbance(msg)
 
-    subs = [
-        bus.subscribe(rk.state_paced, State, gated(on_state_msg), queue_size=256),
-        bus.subscribe(rk.observation, Observation, gated(on_obs), queue_size=256),
-        bus.subscribe(rk.plan, Plan, gated(on_plan)),
-        bus.subscribe(rk.disturbance, Disturbance, gated(on_disturbance)),
-    ]
-    try:
-        request = ResetRequest(
-            scenario=scenario.name, case=episode.case, seed=episode.seed,
-            options=dict(episode.options),
-        )  # fmt: skip
-        reply = bus.get_one(rk.bridge_reset, request, ResetReply, timeout=10.0)
-        if not reply.ok:
-            raise EpisodeError(f"the bridge refused the reset: {reply.error}")
-        with gate:
-            watch.episode = reply.episode
-            for handler, msg in early:
-                handler(msg)
-            early.clear()
-    except BaseException:
-        for sub in subs:
-            sub.close()
-        raise
+    # -- the episode -------------------------------------------------------------------
+    def reset(self, episode: StackEpisode) -> None:
+        """Ask the bridge for ``episode``; the messages that came before its reply are
+        replayed. Closes the subscriptions and raises when it refuses."""
+        try:
+            request = ResetRequest(
+                scenario=self.scenario.name, case=episode.case, seed=episode.seed,
+                options=dict(episode.options),
+            )  # fmt: skip
+            reply = self.bus.get_one(self.keys.bridge_reset, request, ResetReply, timeout=10.0)
+            if not reply.ok:
+                raise EpisodeError(f"the bridge refused the reset: {reply.error}")
+            with self.gate:
+                self.episode = reply.episode
+                for handler, msg in self.early:
+                    handler(msg)
+                self.early.clear()
+        except BaseException:
+            self.close()
+            raise
 
-    def process(final: bool) -> None:
-        """Observations in order, each with the State it was computed from."""
+    def _match(self, final: bool) -> None:
+        """Observations in order, each with the State it was computed from, to the record
+        (``final``: those whose State never came are dropped)."""
         while True:
-            with watch.lock:
-                if not watch.pending:
+            with self.lock:
+                if not self.pending:
                     return
-                obs = watch.pending[0]
-                st = watch.recent.get(sim_key(obs.sim_time))
+                obs = self.pending[0]
+                st = self.recent.get(sim_key(obs.sim_time))
                 if st is None:
-                    newer = bool(watch.recent) and max(watch.recent) > sim_key(obs.sim_time)
+                    newer = bool(self.recent) and max(self.recent) > sim_key(obs.sim_time)
                     if not (newer or final):
                         return  # its State may still come
-                    watch.pending.popleft()
+                    self.pending.popleft()
                     continue
-                watch.pending.popleft()
-                tracker.on_observation(st, obs.values)
-                why = tracker.abort(st)
-                if why is not None and watch.abort is None:
-                    watch.abort = why
+                self.pending.popleft()
+                self.record.observe(st, obs.values)
 
-    hz: list[float] = []
-    t_wall = time.monotonic()
-    next_status = t_wall
-    wall_limit = t_wall + 60.0 + 40.0 * episode.timeout
-    try:
+    def _controller(self) -> ControllerState | None:
+        try:
+            cs = self.bus.get_one(
+                self.keys.controller_state, InfoRequest(), ControllerState, timeout=0.5
+            )
+        except NoReplyError:
+            return None
+        return cs if cs.episode == self.episode else None
+
+    def follow(
+        self, episode: StackEpisode, stack: Stack | None, status: Callable[[str], None] | None
+    ) -> list[float]:
+        """Until the done observation, the record's end or the timeout (sim s); returns
+        the controller's rate (Hz) sampled once a second."""
+        hz: list[float] = []
+        t_wall = time.monotonic()
+        next_status = t_wall
+        wall_limit = t_wall + 60.0 + 40.0 * episode.timeout
         while True:
-            watch.changed.wait(0.2)
-            watch.changed.clear()
-            st = watch.state
-            if watch.done or watch.abort is not None:
-                break
+            self.changed.wait(0.2)
+            self.changed.clear()
+            st = self.state
+            if self.goal_time is not None or self.record.ended:
+                return hz
             if st is not None and st.sim_time >= episode.timeout - 1e-9:
-                break
+                return hz
             if stack is not None and stack.failed():
                 raise EpisodeError(f"a service is down for good: {', '.join(stack.failed())}")
-            if watch.foreign is not None:
+            if self.foreign is not None:
                 raise EpisodeError(
-                    f"the bridge is in episode {watch.foreign}, not in ours ({watch.episode}): "
+                    f"the bridge is in episode {self.foreign}, not in ours ({self.episode}): "
                     "another client reset it"
                 )
-            if tracker.wants_shares:
-                try:
-                    cs = bus.get_one(
-                        rk.controller_state, InfoRequest(), ControllerState, timeout=0.5
-                    )
-                except NoReplyError:
-                    cs = None
-                if cs is not None and cs.episode == watch.episode:
-                    with watch.lock:
-                        tracker.on_shares(cs.sim_time, _shares(cs))
-            process(final=False)
+            if self.record.tracker.wants_shares:
+                cs = self._controller()
+                if cs is not None:
+                    with self.lock:
+                        self.record.tracker.on_shares(cs.sim_time, _shares(cs))
+            self._match(final=False)
             now = time.monotonic()
             if now > wall_limit:
                 raise EpisodeError(
@@ -267,69 +299,49 @@ def follow_episode(
                 )
             if now >= next_status:
                 next_status = now + 1.0
-                try:
-                    cs = bus.get_one(
-                        rk.controller_state, InfoRequest(), ControllerState, timeout=0.5
-                    )
-                except NoReplyError:
-                    cs = None
+                cs = self._controller()
                 if cs is not None and cs.rate_hz > 0:
                     hz.append(cs.rate_hz)
                 if status is not None:
-                    line = _status_line(scenario, st, cs)
+                    line = _status_line(self.scenario, st, cs)
                     restarts = sum(stack.restarts.values()) if stack is not None else 0
                     status(f"{line} restarts={restarts}" if restarts else line)
-        doc = _result(scenario, episode, watch, record, hz, process, time.monotonic() - t_wall)
-        doc["restarts"] = stack.restarts if stack is not None else {}
-        return doc
-    finally:
-        for s in subs:
-            s.close()
 
-
-def _result(
-    scenario: Scenario,
-    episode: StackEpisode,
-    watch: _Watch,
-    record: EpisodeRecord,
-    hz: list[float],
-    process: Callable[[bool], None],
-    wall: float,
-) -> dict[str, Any]:
-    st = watch.state
-    if watch.goal_time is not None:
-        # the state that was observed at the goal (it may trail the observation)
-        deadline = time.monotonic() + 2.0
-        while watch.goal_time not in watch.recent and time.monotonic() < deadline:
-            time.sleep(0.02)
-        st = watch.recent.get(watch.goal_time)
-        if st is None:
-            raise EpisodeError(
-                f"the state observed at the goal (t={watch.goal_time}) never arrived"
-            )
-    if st is None:
-        raise EpisodeError("no state was received in the episode")
-    process(True)
-    with watch.lock:
-        record.end_at(st.sim_time)
-        fields = record.tracker.result(st, st)
-        end = "success" if watch.done else watch.abort or "timeout"
-        return {
-            "scenario": scenario.name,
-            "case": episode.case,
-            "success": watch.done,
-            "time": round(st.sim_time, 4),
-            **fields,
-            "controller_hz_median": round(float(np.median(hz)), 2) if hz else 0.0,
-            "alternatives_seen": list(record.seen),
-            "plans": list(record.plans),
-            "end": end,
-            "config": {
+    def result(self, episode: StackEpisode, hz: list[float], wall: float) -> dict[str, Any]:
+        """The result document (the in-process loop's fields, and how it ran)."""
+        if self.goal_time is not None:
+            # the state that was observed at the goal (it may trail the observation)
+            deadline = time.monotonic() + 2.0
+            while self.goal_time not in self.recent and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if self.goal_time not in self.recent:
+                raise EpisodeError(
+                    f"the state observed at the goal (t={self.goal_time}) never arrived"
+                )
+        self._match(final=True)
+        record = self.record
+        with self.lock:
+            st = record.end_state or self.state
+            if st is None:
+                raise EpisodeError("no state was received in the episode")
+            record.end_at(st.sim_time)
+            fields = record.tracker.result(st, st)
+            return {
+                "scenario": self.scenario.name,
                 "case": episode.case,
-                "seed": episode.seed,
-                "episode": watch.episode,
-                "options": dict(episode.options),
-                "transport": "zenoh",
-                "wall_s": round(wall, 2),
-            },
-        }
+                "success": record.success,
+                "time": round(st.sim_time, 4),
+                **fields,
+                "controller_hz_median": round(float(np.median(hz)), 2) if hz else 0.0,
+                "alternatives_seen": list(record.seen),
+                "plans": list(record.plans),
+                "end": record.end,
+                "config": {
+                    "case": episode.case,
+                    "seed": episode.seed,
+                    "episode": self.episode,
+                    "options": dict(episode.options),
+                    "transport": "zenoh",
+                    "wall_s": round(wall, 2),
+                },
+            }

@@ -1,16 +1,17 @@
 """What an episode's result records, one mechanism for the in-process loop
 (services/loop.py) and the stack's follower (services/episode.py), so that the two
-cannot drift: the scenario's tracker, the plan changes and the alternatives seen
-(tests/stack/test_one_runner.py runs one episode both ways and compares the results
-field by field)."""
+cannot drift: the scenario's tracker, the plan changes, the alternatives seen, and how
+and when the episode ended (tests/stack/test_one_runner.py runs one episode both ways
+and compares the results field by field)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..core.scenario import EpisodeTracker, Scenario
 from ..core.types import CostSpec
+from ..schemas.messages import State
 
 __all__ = ["EpisodeRecord"]
 
@@ -22,13 +23,41 @@ class EpisodeRecord:
     and disturbances; the plan changes come through :meth:`on_plan`); ``plans``: each
     change of the plan, ``{"time" (sim s), "alternatives": [{"action", "params",
     "cost"}]}``; ``seen``: the keys of every alternative the planner proposed, in the
-    order they first came.
+    order they first came; ``end``: why the episode ended (``success``, the tracker's
+    abort reason, or what the runner says: ``timeout``, ``no plan``), ``end_state``
+    the State it ended in (None while it runs, or at a timeout).
     """
 
     def __init__(self, scenario: Scenario) -> None:
         self.tracker: EpisodeTracker = scenario.tracker()
         self.plans: list[dict[str, Any]] = []
+        self.end = "timeout"
+        self.end_state: State | None = None
+        self._done = scenario.done
         self._keys: tuple[str, ...] = ()
+
+    @property
+    def ended(self) -> bool:
+        """Whether an observation ended the episode (success or abort)."""
+        return self.end_state is not None
+
+    @property
+    def success(self) -> bool:
+        return self.end == "success"
+
+    def observe(self, state: State, obs: Mapping[str, int]) -> bool:
+        """The observation ``obs`` of ``state``, in the order of the States: the tracker
+        sees it; it ends the episode at the scenario's ``done`` observation (success), or
+        when the tracker aborts (an object left the arena). Returns whether the episode
+        has ended; an observation after the end is not part of it."""
+        if self.ended:
+            return True
+        self.tracker.on_observation(state, obs)
+        factor, value = self._done
+        why = "success" if obs.get(factor) == value else self.tracker.abort(state)
+        if why is not None:
+            self.end, self.end_state = why, state
+        return self.ended
 
     @property
     def seen(self) -> list[str]:

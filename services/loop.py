@@ -150,12 +150,11 @@ def run_episode(
     observer = scenario.observer()
     schedule = scenario.disturbance_schedule(ROBOT)
     record = EpisodeRecord(scenario)
-    tracker = record.tracker
-    ctrl = M3P2I(cc, seed=request.seed if seed is None else seed)
     own_backend = backend is None
     if backend is None:
         backend = RolloutBackend.for_controller(scenario.rollout_model, cc, 2, nthread)
-    factor, done_value = scenario.done
+    iterate = _Iteration(scenario, M3P2I(cc, seed=request.seed if seed is None else seed),
+                         backend, on_step, policy)  # fmt: skip
     seq = 0
 
     def read() -> State:
@@ -163,12 +162,8 @@ def run_episode(
         seq += 1
         return state_message(world.read(), scenario.name, robot=ROBOT, seq=seq)
 
-    iter_ms: list[float] = []
     shares: list[dict[str, float]] = []
-    success = False
-    end = "timeout"
     state = read()
-    success_state = state
     try:
         while state.sim_time < limit - 1e-9:
             obs = observer(state)
@@ -179,75 +174,86 @@ def run_episode(
                     values=obs, extras=extras,
                 )  # fmt: skip
                 due = schedule.on_state(state) + schedule.on_observation(message)
-                if _apply_due(world, due, tracker.on_disturbance):
+                if _apply_due(world, due, record.tracker.on_disturbance):
                     state = read()
                     obs = observer(state)
                     extras = observer.planner_extras(state)
-            tracker.on_observation(state, obs)
-            if obs.get(factor) == done_value:
-                success, end, success_state = True, "success", state
+            if record.observe(state, obs):
                 break
             specs = list(plan_source(state.sim_time, obs, extras))
             if not specs:
                 log.warning("the plan source gave no alternatives at t=%.2f s", state.sim_time)
-                end = "no plan"
+                record.end = "no plan"
                 break
             record.on_plan(state.sim_time, [(s, s.action) for s in specs])
-            sampled = scenario.sampled(specs)
-            bound = scenario.skills(sampled)
-            evaluator: Evaluator = LocalEvaluator(
-                backend,
-                scenario.layout,
-                scenario.rollout_state(state.qpos, state.qvel, state.sim_time),
-                scenario.env(state.extras, state.sim_time),
-                bound.costs,
-            )
-            best = BestSamples(evaluator, ctrl.discount) if on_step is not None else None
-            planned = state
-            t0 = time.perf_counter()
-            if policy is not None:
-                state0 = scenario.rollout_state(state.qpos, state.qvel, state.sim_time)
-                command, sh = policy(bound, state0, scenario.env(state.extras, state.sim_time))
-                iter_ms.append((time.perf_counter() - t0) * 1e3)
-            else:
-                res = ctrl.step(bound.alternatives, best or evaluator)
-                iter_ms.append((time.perf_counter() - t0) * 1e3)
-                if best is not None and on_step is not None:
-                    on_step(StepRecord(planned, tuple(sampled), res, best.best))
-                command, sh = res.command, res.report.shares
+            command, sh = iterate(state, specs)
             shares.append(dict(sh))
-            tracker.on_shares(state.sim_time, sh)
-            if not np.all(np.isfinite(command)):
-                raise RuntimeError("controller produced a non-finite command")
+            record.tracker.on_shares(state.sim_time, sh)
             world.step(command, cfg.control_period)
             state = read()
             if progress is not None:
                 progress(state, obs, sh)
-            why = tracker.abort(state)
-            if why is not None:
-                end = why
-                break
     finally:
         if own_backend:
             backend.close()
-    end_time = state.sim_time
+    end = record.end_state or state
     final = state
-    settle = scenario.settle() if success else None
+    settle = scenario.settle() if record.success else None
     if settle is not None:
         command, duration = settle
         world.step(command, duration)
         final = read()
-    med = float(np.median(iter_ms)) if iter_ms else 0.0
+    med = float(np.median(iterate.ms)) if iterate.ms else 0.0
     return EpisodeResult(
         scenario=scenario.name,
         case=request.case,
-        success=success,
-        time=end_time,
-        fields=tracker.result(success_state if success else state, final),
+        success=record.success,
+        time=end.sim_time,
+        fields=record.tracker.result(end, final),
         controller_hz_median=round(1000.0 / med, 2) if med > 0 else 0.0,
         iteration_ms_median=round(med, 3),
         alternatives_seen=record.seen,
         plans=record.plans,
-        end=end,
+        end=record.end,
         share_history=shares,
     )
+
+
+class _Iteration:
+    """One controller iteration of the in-process loop on a State and a plan's specs:
+    M3P2I (or ``policy``) on the scenario's rollout state, timed (``ms``)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        ctrl: M3P2I,
+        backend: RolloutBackend,
+        on_step: StepFn | None,
+        policy: Policy | None,
+    ) -> None:
+        self.scenario, self.ctrl, self.backend = scenario, ctrl, backend
+        self.on_step, self.policy = on_step, policy
+        self.ms: list[float] = []
+
+    def __call__(self, state: State, specs: list[CostSpec]) -> tuple[Array, Mapping[str, float]]:
+        """The command (nu,) for ``state`` and the alternatives' weight shares."""
+        sc = self.scenario
+        sampled = sc.sampled(specs)
+        bound = sc.skills(sampled)
+        state0 = sc.rollout_state(state.qpos, state.qvel, state.sim_time)
+        env = sc.env(state.extras, state.sim_time)
+        t0 = time.perf_counter()
+        if self.policy is not None:
+            command, shares = self.policy(bound, state0, env)
+            self.ms.append((time.perf_counter() - t0) * 1e3)
+        else:
+            evaluator: Evaluator = LocalEvaluator(self.backend, sc.layout, state0, env, bound.costs)
+            best = BestSamples(evaluator, self.ctrl.discount) if self.on_step is not None else None
+            res = self.ctrl.step(bound.alternatives, best or evaluator)
+            self.ms.append((time.perf_counter() - t0) * 1e3)
+            if best is not None and self.on_step is not None:
+                self.on_step(StepRecord(state, tuple(sampled), res, best.best))
+            command, shares = res.command, res.report.shares
+        if not np.all(np.isfinite(command)):
+            raise RuntimeError("controller produced a non-finite command")
+        return command, shares
