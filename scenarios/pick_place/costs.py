@@ -121,90 +121,302 @@ GRASPS: tuple[str, ...] = ("top", "side")
 
 
 class CostWeights(BaseModel):
-    """Weights and geometry of the pick-place costs (reference defaults where it has them)."""
+    """Weights and geometry of the pick-place costs; each field's description says what it
+    weighs or measures, its unit and where its value comes from (docs/scenarios.md)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    reach: float = Field(default=10.0, ge=0)
-    tilt: float = Field(default=3.0, ge=0)
-    face: float = Field(default=3.0, ge=0, description="weight of the finger-face alignment")
+    reach: float = Field(
+        default=10.0,
+        ge=0,
+        description="C_reach: per m of grasp point to the reach target (paper eq. C_reach; "
+        "reference 10)",
+    )
+    tilt: float = Field(
+        default=3.0,
+        ge=0,
+        description="C_reach's tilt term: per unit of | |cos(z_ee, z_A)| - psi | (paper eq. "
+        "C_reach, whose form lacks the outer absolute value; reference 3)",
+    )
+    face: float = Field(
+        default=3.0,
+        ge=0,
+        description="reach: per unit of min_j (1 - |y_ee . a_j|), the fingers' closing axis off a "
+        "face normal of cube A (ours, after the reference's hand-axis alignment)",
+    )
     reach_offset: float = Field(
         default=-0.005,
-        description="reach target's offset along z from cube A's centre, m (negative: below)",
+        description="reach target's offset along z from cube A's centre, m, negative below (ours "
+        "for the grasp point; the reference aims 0.05 m above from finger frames 0.045"
+        " m above the pads)",
     )
-    reach_slow: float = Field(default=0.5, ge=0, description="weight of ee speed near the cube")
-    reach_hover: float = Field(default=5.0, ge=0, description="weight of the top approach")
-    reach_hover_height: float = Field(default=0.06, ge=0, description="m above the target")
-    reach_near: float = Field(default=0.03, gt=0, description="xy distance to descend, m")
+    reach_slow: float = Field(
+        default=0.5,
+        ge=0,
+        description="reach: per m/s of grasp-point speed, weighted exp(-distance / "
+        "reach_slow_scale): arrive at rest (ours)",
+    )
+    reach_hover: float = Field(
+        default=5.0,
+        ge=0,
+        description="top reach: per m below the hover height, times psi and the xy offset over "
+        "reach_near (clipped to 1): come down only once centred (ours)",
+    )
+    reach_hover_height: float = Field(
+        default=0.06,
+        ge=0,
+        description="top reach: the hover height above the reach target, m (ours)",
+    )
+    reach_near: float = Field(
+        default=0.03,
+        gt=0,
+        description="top reach: xy offset of the grasp point at which the hover gate is full, m "
+        "(ours)",
+    )
     reach_hover_far: float = Field(
-        default=40.0, ge=0, description="weight of the top approach beyond reach_near"
+        default=40.0,
+        ge=0,
+        description="top reach: per m below the hover height, added from one to two reach_near off"
+        " the cube: lift before moving over a moved cube (ours)",
     )
-    reach_slow_scale: float = Field(default=0.05, gt=0, description="m")
-    gripper: float = Field(default=10.0, ge=0)
-    pick_reach: float = Field(default=30.0, ge=0)
-    pick_still: float = Field(default=5.0, ge=0, description="weight of ee speed while closing")
-    preplace_dist: float = Field(default=20.0, ge=0)
+    reach_slow_scale: float = Field(
+        default=0.05,
+        gt=0,
+        description="reach: the arrival-speed term's decay length with the distance to the target,"
+        " m (ours)",
+    )
+    gripper: float = Field(
+        default=10.0,
+        ge=0,
+        description="C_pick and C_place: per unit of the fingertip gap over max_gap, 0 closed .. 1"
+        " open (pick) or of 1 minus it (place) (paper eq. C_pick, C_place; weight "
+        "ours, the reference's is not recorded)",
+    )
+    pick_reach: float = Field(
+        default=30.0,
+        ge=0,
+        description="pick: per m of grasp point off the reach target while the fingers close "
+        "(ours; the paper's C_pick is the gripper term alone)",
+    )
+    pick_still: float = Field(
+        default=5.0,
+        ge=0,
+        description="pick: per m/s of grasp-point speed while the fingers close (ours)",
+    )
+    preplace_dist: float = Field(
+        default=20.0,
+        ge=0,
+        description="C_preplace's C_dist(O, P): per m of cube A to the pre-place point (paper eq. "
+        "C_preplace; reference 10, raised with the lift term, no measurement recorded)",
+    )
     preplace_ori: float = Field(
-        default=25.0, ge=0, description="weight of phi(A, B) (reference 15)"
+        default=25.0,
+        ge=0,
+        description="C_preplace's C_ori(O, P): per unit of phi(A, B), 0..2 (paper eq. C_preplace, "
+        "phi; reference 15, 25 measured over 50 + 50 trials)",
     )
-    preplace_hold: float = Field(default=5.0, ge=0)
-    preplace_height: float = Field(default=0.055, description="pre-place point above cube B, m")
-    preplace_lift: float = Field(default=30.0, ge=0)
+    preplace_hold: float = Field(
+        default=5.0,
+        ge=0,
+        description="prePlace: per unit of fingertip gap over max_gap: keep the cube squeezed "
+        "while carried (ours)",
+    )
+    preplace_height: float = Field(
+        default=0.055,
+        description="the pre-place point P above cube B's centre, m (reference 0.055; the paper: a"
+        " few centimetres)",
+    )
+    preplace_lift: float = Field(
+        default=30.0,
+        ge=0,
+        description="prePlace: per m of cube A below P's height plus preplace_hover, times the "
+        "away fraction: carry it over B, not into B's side (ours)",
+    )
     preplace_hover: float = Field(
-        default=0.05, ge=0, description="extra height over the pre-place point while away, m"
+        default=0.05,
+        ge=0,
+        description="prePlace: extra height over the pre-place point while cube A is away from it,"
+        " m (ours)",
     )
     preplace_near: float = Field(
-        default=0.03, gt=0, description="horizontal distance below which A may descend, m"
+        default=0.03,
+        gt=0,
+        description="prePlace: horizontal distance to P at which the away fraction is full, m "
+        "(ours)",
     )
     preplace_ori_near: float = Field(
-        default=0.03, ge=0, description="phi(A, B) below which A may descend (0: any)"
+        default=0.03,
+        ge=0,
+        description="prePlace: phi(A, B) at which the away fraction is full, so A comes down only "
+        "turned like B; 0 turns it off (ours)",
     )
-    place: float = Field(default=10.0, ge=0)
-    cube_edge: float = Field(default=0.05, gt=0)
-    max_gap: float = Field(default=0.08, gt=0, description="fingertip gap fully open, m")
-    stick: float = Field(default=10.0, ge=0)
-    stick_scale: float = Field(default=0.05, gt=0)
-    stick_radius: float = Field(default=0.015, ge=0)
-    stick_half_length: float = Field(default=0.25, ge=0)
-    stick_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    place: float = Field(
+        default=10.0,
+        ge=0,
+        description="place: per m of cube A off the place point on cube B's top while the fingers "
+        "open (ours; the paper's C_place is the gripper term alone)",
+    )
+    cube_edge: float = Field(
+        default=0.05,
+        gt=0,
+        description="cube edge, m: the place point's height above cube B's centre (the scene's; "
+        "reference 0.05, paper 0.06)",
+    )
+    max_gap: float = Field(
+        default=0.08,
+        gt=0,
+        description="fingertip gap of the fully open gripper, m, the gripper term's scale (ours: "
+        "the arm model's fingers)",
+    )
+    stick: float = Field(
+        default=10.0,
+        ge=0,
+        description="collision: per robot capsule, of exp(-clearance / stick_scale) to the moving "
+        "stick predicted at constant velocity (ours, in the form of the paper's "
+        "C_dyn_obs; the paper writes none for pick-place)",
+    )
+    stick_scale: float = Field(
+        default=0.05,
+        gt=0,
+        description="collision: the stick clearance's decay length, m (ours)",
+    )
+    stick_radius: float = Field(
+        default=0.015,
+        ge=0,
+        description="the stick's radius, m (the scene's; ours)",
+    )
+    stick_half_length: float = Field(
+        default=0.25,
+        ge=0,
+        description="the stick's half length, m (the scene's; ours)",
+    )
+    stick_axis: tuple[float, float, float] = Field(
+        default=(1.0, 0.0, 0.0),
+        description="the stick's axis in the world, a direction (the scene's; ours)",
+    )
     stick_shadow: float = Field(
-        default=3.0, ge=0, description="time scale of the stick's shadow ahead of it (0: off), s"
+        default=3.0,
+        ge=0,
+        description="collision: time scale of the stick's shadow, s: a capsule ahead of the moving"
+        " stick counts its gap across the stick's path, weighted exp(-ahead / (speed x"
+        " this)); 0 turns it off (ours)",
     )
-    arm_radius: float = Field(default=0.06, ge=0, description="elbow-to-hand segments' radius, m")
-    hand_half_width: float = Field(default=0.085, ge=0, description="hand capsule half-length, m")
-    hand_back: float = Field(default=0.0734, description="hand capsule behind the grasp point, m")
-    hand_radius: float = Field(default=0.03, ge=0, description="hand capsule radius, m")
+    arm_radius: float = Field(
+        default=0.06,
+        ge=0,
+        description="collision: radius of the elbow-wrist-flange-grasp point capsules, m (ours: "
+        "the arm model)",
+    )
+    hand_half_width: float = Field(
+        default=0.085,
+        ge=0,
+        description="collision and shelf clearance: the hand capsule's half length across the "
+        "hand, m (ours: the arm model)",
+    )
+    hand_back: float = Field(
+        default=0.0734,
+        description="collision and shelf clearance: the hand capsule's centre behind the grasp "
+        "point, m (ours: the arm model)",
+    )
+    hand_radius: float = Field(
+        default=0.03,
+        ge=0,
+        description="collision: the hand capsule's radius, m (ours: the arm model)",
+    )
     side_psi: float = Field(
-        default=0.5, ge=0, lt=1, description="|cos| of the side grasp's gripper axis to z_A"
+        default=0.5,
+        ge=0,
+        lt=1,
+        description="side reach: psi, the |cos| of the gripper axis to z_A (paper psi = 0; the "
+        "reference's tilted approach; ours 0.5)",
     )
     side_standoff: float = Field(
-        default=0.16, gt=0, description="side pre-grasp distance back along the approach, m"
+        default=0.16,
+        gt=0,
+        description="side reach: the pre-grasp point back along the planned approach, m (ours)",
     )
     side_gate_near: float = Field(
-        default=0.03, gt=0, description="distance off the approach line to go via pre-grasp, m"
+        default=0.03,
+        gt=0,
+        description="side reach: distance off the approach line beyond which the distance runs "
+        "through the pre-grasp point, m (ours)",
     )
     side_gate_dead: float = Field(
-        default=0.01, ge=0, description="distance off the approach line that is free, m"
+        default=0.01,
+        ge=0,
+        description="side reach: distance off the approach line that is free, m (ours)",
     )
     side_guide: float = Field(
-        default=1.0, ge=0, description="weight of the side joint-space guide, 1/rad^2"
+        default=1.0,
+        ge=0,
+        description="side reach: per rad^2 of |q - q_ref|^2 towards the planned pre-grasp and "
+        "grasp joints (ours)",
     )
     side_guide_fade: float = Field(
-        default=0.05, gt=0, description="distance off the approach line for the full guide, m"
+        default=0.05,
+        gt=0,
+        description="side reach: distance off the approach line at which the joint guide is full, "
+        "m (ours)",
     )
     top_clearance: float = Field(
-        default=20.0, ge=0, description="weight of the top grasp's blocked-column cost-to-go"
+        default=20.0,
+        ge=0,
+        description="top reach: cost-to-go of exp(-max(c, 0) / top_clearance_scale), c the signed "
+        "distance of a vertical hand on cube A to the shelf, m (ours)",
     )
-    top_clearance_scale: float = Field(default=0.005, gt=0, description="m")
-    obstacle: float = Field(default=1.0, ge=0, description="weight of the shelf clearance")
-    obstacle_scale: float = Field(default=0.01, gt=0, description="m")
-    table: float = Field(default=1.0, ge=0)
-    table_scale: float = Field(default=0.01, gt=0)
-    table_top: float = 1.0
-    limits: float = Field(default=2.0, ge=0, description="weight of the joint-limit margin")
-    limit_margin: float = Field(default=0.3, gt=0, description="rad")
-    joint_limits: tuple[tuple[float, float], ...] = JOINT_LIMITS
-    joint_speed: float = Field(default=0.06, ge=0, description="weight of sum qdot^2, s^2/rad^2")
+    top_clearance_scale: float = Field(
+        default=0.005,
+        gt=0,
+        description="top reach: the blocked top grasp's decay length, m (ours)",
+    )
+    obstacle: float = Field(
+        default=1.0,
+        ge=0,
+        description="every action: per clearance point of the arm and hand, of exp(-clearance / "
+        "obstacle_scale) to the shelf's plate and post (ours)",
+    )
+    obstacle_scale: float = Field(
+        default=0.01,
+        gt=0,
+        description="shelf clearance: decay length, m (ours)",
+    )
+    table: float = Field(
+        default=1.0,
+        ge=0,
+        description="every action: per fingertip, of exp(-height above the table top / "
+        "table_scale) (ours)",
+    )
+    table_scale: float = Field(
+        default=0.01,
+        gt=0,
+        description="table term: decay length, m (ours)",
+    )
+    table_top: float = Field(
+        default=1.0,
+        description="the table top's height, m (the scene's; reference 1.0)",
+    )
+    limits: float = Field(
+        default=2.0,
+        ge=0,
+        description="every action: per arm joint, of relu(limit_margin - room to its nearer limit)"
+        " / limit_margin (ours: the null space drifted onto the limits)",
+    )
+    limit_margin: float = Field(
+        default=0.3,
+        gt=0,
+        description="joint-limit term: the room to a limit below which it counts, rad (ours)",
+    )
+    joint_limits: tuple[tuple[float, float], ...] = Field(
+        default=JOINT_LIMITS,
+        description="the seven arm joints' position limits (lo, hi), rad (Franka's datasheet, per "
+        "REFERENCE.md)",
+    )
+    joint_speed: float = Field(
+        default=0.06,
+        ge=0,
+        description="every action: per rad^2/s^2 of the arm's sum of squared joint velocities, "
+        "MPPI's usual control cost (ours)",
+    )
 
     @classmethod
     def for_scene(cls, scene: SceneConfig, **overrides: Any) -> CostWeights:

@@ -52,22 +52,84 @@ YAW = 4
 
 
 class CostWeights(BaseModel):
-    """Weights of the push-pull costs (the same for every skill)."""
+    """Weights of the push-pull costs (the same for every skill); each field's description
+    says what it weighs, its unit and where its value comes from (docs/scenarios.md)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    robot_box: float = Field(default=3.0, ge=0)
-    box_goal: float = Field(default=30.0, ge=0)
-    ori: float = Field(default=3.0, ge=0)
-    align_push: float = Field(default=5.0, ge=0)
-    align_pull: float = Field(default=7.0, ge=0)
-    act_pull: float = Field(default=1.8, ge=0)
-    act_pull_range: float = Field(default=0.5, gt=0)
-    dyn_obs: float = Field(default=20.0, ge=0)
-    suction: float = Field(default=15.0, ge=0)
-    room_pull: float = Field(default=20.0, ge=0, description="per metre of room lacking")
-    room_pull_min: float = Field(default=0.8, gt=0, description="room a pull needs, m")
-    goal_yaw: float = 0.0
+    robot_box: float = Field(
+        default=3.0,
+        ge=0,
+        description="C_dist(R, O): per m of robot-box centre distance (paper eq. C_push, C_pull;"
+        " reference 3)",
+    )
+    box_goal: float = Field(
+        default=30.0,
+        ge=0,
+        description="C_dist(O, G): per m of box-goal distance (paper eq. C_push, C_pull;"
+        " reference 3 x 10)",
+    )
+    ori: float = Field(
+        default=3.0,
+        ge=0,
+        description="C_ori(O, G): per unit of phi(box, goal) about z, 0..2 (paper eq. phi;"
+        " the reference has the term, its weight is not recorded: ours)",
+    )
+    align_push: float = Field(
+        default=5.0,
+        ge=0,
+        description="C_align_push: per unit of h(cos theta), the robot not behind the box"
+        " (paper eq. C_align_push; reference 1, ours 5: with 1 a robot on the wrong side"
+        " near a corner stayed)",
+    )
+    align_pull: float = Field(
+        default=7.0,
+        ge=0,
+        description="C_align_pull: per unit of h(-cos theta), the robot not between box and"
+        " goal (paper eq. C_align_pull; reference 7)",
+    )
+    act_pull: float = Field(
+        default=1.8,
+        ge=0,
+        description="C_act_pull: per unit of h(cos) of the command towards the box, within"
+        " act_pull_range (paper eq. C_act_pull; reference 3 x 0.6)",
+    )
+    act_pull_range: float = Field(
+        default=0.5,
+        gt=0,
+        description="robot-box centre distance within which C_act_pull acts, m (the"
+        " reference's gate; the paper's formula has none)",
+    )
+    dyn_obs: float = Field(
+        default=20.0,
+        ge=0,
+        description="C_dyn_obs: per unit of exp(-|p_R - p_D,pred| / 1 m), the obstacle"
+        " predicted at constant velocity (paper eq. C_dyn_obs; weight ours, the reference's"
+        " is not recorded)",
+    )
+    suction: float = Field(
+        default=15.0,
+        ge=0,
+        description="C_suction, pull only: per unit of suction command times the share of"
+        " the suction force acting at that distance (ours, a control cost as paper eq. 7"
+        " allows)",
+    )
+    room_pull: float = Field(
+        default=20.0,
+        ge=0,
+        description="C_room_pull, pull only: per m of room behind the robot lacking below"
+        " room_pull_min (ours: a pull wedged in a corner)",
+    )
+    room_pull_min: float = Field(
+        default=0.8,
+        gt=0,
+        description="room behind the robot (to the walls) a pull needs, m (ours)",
+    )
+    goal_yaw: float = Field(
+        default=0.0,
+        description="the goal frame's yaw that C_ori measures against, rad (paper eq. phi's"
+        " Sigma_G; the reference's goal is axis-aligned)",
+    )
 
 
 def _norm(x: Array, y: Array) -> Array:
