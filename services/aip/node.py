@@ -1,33 +1,8 @@
 """The AIP node: Observation -> Plan with the Active Inference planner core.
 
-Keys (robot namespace ``m3p2i/<robot>/``):
-
-- subscribes :class:`Observation` on ``observation`` (and nothing else: what
-  the actions take from the State comes in the observation's ``extras``);
-- publishes :class:`Plan` on ``plan`` every time the planner ran (1 Hz of sim
-  time, and at once when the observation changes; see :class:`PlannerClock`)
-  and, with ``every_observation``, the current plan again for every other
-  observation (for a lock-step controller that syncs on plans);
-- answers ``planner/state`` (:class:`InfoRequest` -> :class:`PlannerState`).
-
-The task and the plan interface are the scenario's (``Scenario.task``,
-``Scenario.plan_interface``). The observer passes on what the actions need
-from the State in ``Observation.extras`` (the scenario's ``plan_extras``,
-push-pull's ``goal`` (2,) m), so the node never receives a State (a State
-costs its receiver 0.3-0.5 ms of CPU per control step, on the cores the
-controller's rollouts need). Extras that change within an episode (a moved
-goal) force a new plan at once.
-
-A new episode in an observation resets the agent's beliefs and the clock.
-Observations of another robot, with unknown factors or out-of-range values,
-or without the scenario's plan extras of the right shapes, are counted as
-rejected on the observation key and leave the beliefs as they were; one older
-than the newest of its episode (replayed, overtaken) is counted as dropped.
-
-Plan alternatives: ``PlanAlternative(action, params, cost=action)``, best
-first, the params of each action's CostSpec (push-pull: ``{"obj": "box",
-"goal": [x, y]}``; pick-place: ``reach(grasp=top|side)``, ``pick``,
-``prePlace``, ``place``).
+Subscribes ``observation``, publishes ``plan`` (1 Hz of sim time and at once on a
+changed observation) and answers ``planner/state``; the task and the plan interface
+are the scenario's. What it accepts and when it plans: docs/nodes.md.
 """
 
 from __future__ import annotations

@@ -1,84 +1,9 @@
 """The M3P2I controller service: State + Plan in, Command out.
 
-Subscriptions: ``m3p2i/<robot>/state`` and ``m3p2i/<robot>/plan``, both handled on
-the transport's thread (the handlers only keep the message and wake the control
-thread; a newer State replaces one not yet taken, so only the latest is used).
-The latest plan's alternatives ``PlanAlternative(action, params)`` become
-``CostSpec(action, params)`` and, through ``scenario.sampled`` (the specs it
-samples: pick-place adds a fine-noise copy to a plan of one) and
-``scenario.skills``, the controller's alternatives and costs; the
-``controller/state`` reply lists those sampled alternatives, one per weight
-share. Every new State triggers one M3P2I
-iteration on the controller's own thread (never on a bus thread), whose
-command is published on ``m3p2i/<robot>/cmd`` as
-``Command(ctrl, for_sim_time=state.sim_time, episode=state.episode)``.
-
-Pacing (``pace``):
-  * ``lockstep``: one iteration per State, as fast as they come (the sim
-    bridge waits for the command before it steps);
-    With ``plan_sync`` it first waits for the plan made from the State's own
-    observation (the AIP then answers every observation), which makes a
-    lock-step episode repeatable and its plan changes act at once;
-  * ``realtime``: paced by state arrival, but at most one iteration per
-    control period of wall time: a State arriving early waits for the period
-    to end and the newest State at that moment is used.
-
-Latency prediction (realtime, ``predict_latency``; the scenario's default:
-on for pick-place, off for push-pull, where it made realtime runs slower): the world
-does not wait for the command, which takes effect an iteration's time after
-the State it answers (30 to 60 ms for pick-place on 2 cores, about a control
-period). The node plans from the State predicted at that moment instead: the
-rollout model steps the State ``L`` s ahead under the command the robot is
-still executing (the last one sent), and the environment's moving points go
-``L`` ahead too (``EnvState.ahead``). ``L`` is the median, over the last
-``latency_window`` iterations, of the latency the bridge reports in the State
-(``State.command_latency``: from the State a command answers to the tick that
-applied it, so both network hops and the bridge's tick are in it, measured
-on the robot's clock alone), or, from a bridge that does not report it, of
-the node's own wall time from a State's arrival to its command; at most two
-control periods, so that a single slow iteration does not throw the next
-prediction off. In lock-step the latency
-is zero (the world waits) and nothing is predicted.
-
-Plans and episodes. The episode is the bridge's: a plan is kept only if it is
-of the newest State's episode (or of the next one, until that episode's first
-State comes); a plan of any other episode (a stale one, or a made-up 2**62) is
-dropped and counted, so no plan can take the controller away from the robot's
-episode. A plan is checked before it drives an iteration: its actions and
-parameters must be ones the scenario can sample (``scenario.skills``), its
-alternatives distinct, and all of them together at most ``max_plan_samples``
-samples (default 4 x K), which bounds the work per iteration. A refused plan is
-counted and logged once per cause, and the last good plan of the episode goes
-on driving. An idle plan (``idle_success`` / ``idle_fail``: the planner has
-nothing to do) is answered with the scenario's hold command, so that a
-lock-step bridge goes on and the planner sees what happens next. Before any
-plan of an episode the node sends no command by default (``idle_command="none"``;
-the bridge holds the robot when commands go stale) and keeps that State: when
-a plan of its episode arrives before a newer State, the State is answered at
-once (a lock-step bridge waits for exactly that command). With
-``idle_command="zero"`` it answers such a State with a zero command.
-
-A State the node has answered already (same episode and sim time: a lock-step
-bridge re-sends its State while it waits for the command) gets the same command
-again, not a second iteration, so that a slow host does not change a lock-step
-episode. A State whose ``episode`` differs from the previous one resets the
-controller (means, temperatures, warm start). A command on the robot's key
-that this node did not send is another controller's: counted and logged.
-``controller/state`` reports the measured rate, which falls once iterations stop. A
-State or a Plan older than the newest one of its episode (stale, replayed,
-overtaken; ``runtime/order.py``) is dropped and counted.
-
-Rollouts go through a :class:`~.pool.WorkerPool`: local threads plus, when
-enabled, the remote workers of the pool. The queryable
-``m3p2i/<robot>/controller/state`` answers ``InfoRequest`` with a
-``ControllerState`` of the latest iteration (with ``detail``, also the best
-sample of each alternative rolled out and its cost per term: :mod:`.inspect`).
-``m3p2i/<robot>/controller/config`` reads or changes the scenario config at run
-time (``ConfigRequest -> ConfigReply``: :mod:`.tuning`); an accepted change is
-applied before the next iteration and reported in ``controller/state``.
-
-These decisions are :class:`~.control.ControlLogic`'s, which runs without transport;
-this node turns the bus's callbacks into calls on it and sends what it answers.
+Every new State runs one M3P2I iteration on the controller's own thread; what it
+decides (pacing, latency prediction, which States and plans it takes) is
+:class:`~.control.ControlLogic`'s, and this node turns the bus's callbacks into calls
+on it. Keys, pacing, latency prediction, plans and episodes: docs/nodes.md.
 """
 
 from __future__ import annotations
