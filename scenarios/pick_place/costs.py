@@ -1,71 +1,9 @@
 """Pick-place running costs (paper Section V-B), vectorised numpy over rollout batches.
 
-Every cost implements ``CostFn``: ``(Trajectory, EnvState) -> (K, T)`` and
-reads the scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)).
-
-- reach(psi) = w_reach |p_ee - (p_A + reach_offset z)|
-  + w_tilt | |z_ee . z_A| / (|z_ee| |z_A|) - psi |
-  + (ours) w_face min_j (1 - |y_ee . a_j|): the fingers' closing axis y_ee
-  along a face normal a_j of cube A (after the reference, whose tilt cost
-  also aligns the hand's y axis with a cube axis). Without it the fingers
-  close on the cube at any yaw and turn it in the hand; the carry then has to
-  undo up to 45 degrees of wrist rotation, which runs joint 7 onto its limit.
-  The paper writes the tilt term without the outer absolute value; that form
-  is linear in the cosine and so always minimal at cosine 0 (a side grasp)
-  whatever psi is. The absolute difference is minimal at the desired tilt:
-  psi = 1 top grasp (gripper axis along the cube's z), psi = 0 side grasp.
-  ``reach_offset`` is -0.005 m: the reach target is 5 mm below cube A's
-  centre. (The reference aims 0.05 m above the cube from finger link frames
-  about 0.045 m above the pads, i.e. 5 mm above the centre; our ``ee`` is the
-  grasp point between the pads.)
-- pick = w_gripper l + w_pick_reach |p_ee - reach target|, with l the
-  fingertip gap over the full opening (0 closed, 1 open). The paper's pick
-  is the gripper term alone; the reach term keeps the hand on the cube while
-  the fingers close (otherwise the arm noise is free to drag it away).
-- prePlace = w_dist |p_A - P| + w_ori phi(A, B) + w_hold l
-  + w_lift a max(P_z + hover - z_A, 0), with the pre-place point
-  P = p_B + preplace_height z and the paper's symmetric phi (w_ori 25, the
-  reference's 15 left a cube turned by phi 0.025-0.03 hovering at the
-  orientation gate below while the arm wound joints 1 and 3 by 2 rad: phi
-  is quadratic in the angle, so its pull near 0 is weak); the gripper
-  term (ours) keeps the cube squeezed while it is carried; the lift term
-  (ours, a = horizontal distance to P over ``preplace_near``, clipped to 1)
-  carries cube A over cube B instead of along the straight line that
-  pushes it into B's side (the 0.16 s horizon cannot plan around B).
-  With ``preplace_ori_near`` > 0 (ours) ``a`` is also at least
-  phi(A, B) / preplace_ori_near: cube A comes down onto B only once it is
-  turned like B. Turning it on the pre-place point pressed it into B's top
-  and slid it in the hand (vanilla seeds 29 and 35 failed so).
-- place = w_gripper (1 - l) + w_place |p_A - (p_B + cube_edge z)|: open the
-  gripper with the cube kept on B.
-- collision (added to every action unless ``collision=False``):
-  w_stick sum_c s_c exp(-max(g_c - r_c - r_stick, 0) / stick_scale) over
-  the robot's capsules c (ours: elbow -> wrist -> flange -> grasp point,
-  the hand's crosswise capsule and the two fingertips; the paper's term and
-  our first version guarded the grasp point and fingertips only, and the
-  forearm swept into the stick). g_c is the axis-to-axis distance to the
-  stick's segment, the stick predicted at constant velocity from
-  ``env.values["stick_pos"]`` / ``["stick_vel"]`` (skipped if absent, or
-  a resting stick out of every capsule's range). s_c = 1, except (ours) for
-  a capsule ahead of a moving stick along its motion u: it lies in the
-  stick's *shadow*, its gap is measured across the stick's path (in the
-  plane normal to u) and s_c = exp(-ahead / (|v| stick_shadow)). With the
-  plain distance the short horizon only saw "move away": the arm ran ahead
-  of the stick along its motion until cornered; in the shadow running ahead
-  lowers the term slowly and clearing the path (over the stick) at once.
-  Plus w_table exp(-h / table_scale) with h the fingertips' height above
-  the table top (clipped at 0), plus
-  (ours) a joint-limit margin w_limits sum_j relu(margin - distance of q_j
-  to its nearer limit) / margin over the seven arm joints (qpos[..., :7]).
-  The paper's costs leave the arm's null space free; the sampled joint
-  velocities then drift there until the elbow (joint 4) and wrist (joint 6)
-  rest on their limits, where carrying the cube to B stalls for seconds.
-  And (ours) a joint-speed cost w_qdot sum_j qdot_j^2 over the arm joints,
-  the control cost MPPI usually carries: the sampled velocities otherwise
-  also drift through the null space, and while cube A hovered over B the
-  arm wound joint 5 from 0 to 2.6 rad and stalled there for seconds.
-
-Units: metres, radians; costs are unitless.
+Every cost implements ``CostFn``: ``(Trajectory, EnvState) -> (K, T)`` and reads the
+scene's sensors by name (``traj.s("ee_pos")`` is (K, T, 3)); kernels.py holds the same
+formulas compiled. Units: metres, radians; costs are unitless. The terms, which are the
+paper's and which ours, and why: docs/scenarios.md, "Pick-place costs".
 """
 
 from __future__ import annotations

@@ -1,37 +1,9 @@
 """The pick-place reactive case's scripted hand (pure: no bus, no simulator).
 
-Three cube moves, their places drawn from the episode seed, each triggered by
-the state of the task (``DisturbanceConfig`` holds the thresholds):
-
-1. ``move_a_reaching``: while the gripper reaches for cube A (grasp point
-   closer than ``reach_trigger`` m, not yet holding), cube A is put at a
-   random place on the table;
-2. ``steal_a``: once cube A has been carried ``lift_trigger`` m above where it
-   rested, it is taken out of the gripper and put at another random place;
-3. ``move_b_carrying``: after the re-grasp, once cube A is lifted again,
-   cube B is moved to a random place.
-
-A disturbance is *recovered* when the task gets back past the stage it
-undid: reach (1), hold (2), preplace or placed (3).
-
-:class:`CubeHand` decides; :class:`CubeHandScheduler` runs it on an episode's
-States and Observations and turns each move into a
-:class:`~m3p2i_aip.schemas.messages.Disturbance` (``DISTURBANCE_KINDS``), which
-the world applies: in one process the loop hands it to the world directly, over
-the stack the disturbance node sends it to the bridge. Units: metres, radians.
-
-The scheduler pairs every Observation with the State it was computed from
-(same episode and sim time) and feeds the hand the grasp point
-(``extras["ee_pos"]``), both cube positions (from ``qpos``) and the
-observation. It runs only in episodes whose States say ``reactive`` (the world
-sets ``extras["reactive"] = 1`` in the ``reactive`` case) and seeds the hand
-with ``extras["episode_seed"]``, so that a case and seed move the cubes to the
-same places in one process and over the stack. After sending a move it waits
-until a State shows it applied (``extras["cube_moves"]`` counts the world's
-cube moves): the States already on their way still show the cube where it was,
-and the next trigger (cube A lifted in the hand) would otherwise fire on them
-at once. If no State shows the move within ``confirm_timeout`` s of sim time
-(the bridge refused it), the hand goes on.
+:class:`CubeHand` decides three cube moves, each triggered by the state of the task and
+placed from the episode seed; :class:`CubeHandScheduler` runs it on an episode's States
+and Observations and turns each move into a Disturbance. Units: metres, radians. The
+moves, their recovery and the scheduler: docs/scenarios.md, "Pick-place reactive hand".
 """
 
 from __future__ import annotations

@@ -1,34 +1,8 @@
 """The paper's symbolic observers for pick and place (Section V-B), as pure numpy.
 
-Each observation is 0 when the state holds and 1 otherwise (the paper's
-convention):
-
-- ``reach``: ``|p_ee - p_A| < reach_threshold``;
-- ``hold``: the fingertip gap ``|p_left - p_right|`` lies in
-  ``(cube_edge - hold_delta, cube_edge + hold_open_margin)`` and (ours)
-  cube A's centre is within ``hold_cube_distance`` of the grasp point. The
-  paper's hold is the gap alone; then empty fingers passing through the band
-  (opening after the cube was taken from the hand) read as holding, and the
-  planner flips between reach and prePlace;
-- ``preplace``: cube A within ``preplace_dist_threshold`` of the pre-place
-  point ``p_B + preplace_height z`` and the symmetric orientation error
-  ``phi(A, B)`` below ``ori_threshold``, and (ours) not resting on B off
-  its place: a cube less than ``rest_margin`` above B's top counts only
-  within ``placed_dist_threshold`` of the place point. The pre-place band
-  (15 mm) reaches down to B's top, so a cube let go 10 to 15 mm off-centre
-  read "preplace" but not "placed", and the planner kept proposing place,
-  which cannot move a released cube;
-- ``placed``: cube A within ``placed_dist_threshold`` of the place point
-  ``p_B + cube_edge z`` (resting on B's top), ``phi(A, B)`` below
-  ``ori_threshold`` and, by default, the gripper released (gap above the hold
-  band). The release condition is ours: the pre-place point is only 5 mm
-  above the place point, so without it "placed" would already hold at the
-  pre-place point with the cube still in the hand.
-
-Thresholds are for this model, whose ``ee`` site is the grasp point between
-the finger pads: the reference measured from the finger link frames about
-0.045 m above the pads (hence its 0.055 m reach threshold and 0.05 m reach
-offset); here 0.02 m around the cube centre is the same tolerance.
+``reach``, ``hold``, ``preplace`` and ``placed``, each 0 when the state holds and 1
+otherwise (the paper's convention). Their conditions, what is added to the paper's and
+the thresholds: docs/scenarios.md, "Pick-place observers".
 """
 
 from __future__ import annotations
@@ -166,7 +140,7 @@ def observe_preplace(
     cfg: ObserverConfig | None = None,
 ) -> int:
     """0 if cube A is at the pre-place point above cube B (distance and phi) and not
-    resting on B off its place (module docstring), else 1."""
+    resting on B off its place (docs/scenarios.md, "Pick-place observers"), else 1."""
     cfg = cfg or ObserverConfig()
     ok = _at(
         cube_a_pos,

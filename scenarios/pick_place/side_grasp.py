@@ -1,38 +1,9 @@
 """Where the side grasp takes cube A from (approach, grasp and pre-grasp joints, by IK),
 and whether a top grasp of it is clear of the shelf.
 
-The side alternative of ``reach`` (C_reach with psi < 1) needs the hand
-tilted 60 degrees from the vertical and, on this arm, joint 5 turned by
-about 1.5 rad from the home pose: a reconfiguration the controller's 0.16 s
-horizon does not find from task-space costs alone (every variant in the
-docs stopped with the hand turned 25 to 45 degrees). The planner computes,
-for the current cube poses, a grasp the side alternative can aim at, and
-its cost (costs.py) pulls the arm towards it in joint space while the hand
-is off the approach line, then lets the task-space reach finish along it.
-
-Candidates: the four horizontal face normals n of cube A (its yaw). The
-hand comes from the n side, pointing -n tilted down to |cos| = psi, the
-fingers closing along the other horizontal face normal. For each, IK
-(``ik.ArmIK``) gives the grasp joints, the pre-grasp joints ``standoff``
-back along the approach, and the joints that hold cube A (turned like B,
-up to the cube's 90-degree symmetry) at the pre-place point above B. A
-candidate is kept if every pose is reached, stays ``room`` inside the
-joint limits, and the robot's geoms clear the obstacle geoms (signed
-distances, ``mj_geomDistance``) in the grasp and pre-grasp poses and along
-the joint-space line from home to the pre-grasp. The kept candidate with
-the least joint travel, home -> pre-grasp plus grasp -> pre-place (the
-carry), wins; its carry term keeps the planner from a grasp that cannot
-bring cube A to B without turning the hand about the vertical.
-
-``top_clearance`` answers the top alternative's question the same way: the
-signed distance of the robot's geoms, at the IK joints of a vertical hand on
-cube A, to the obstacles (negative under the plate, where link 7 is in it).
-
-Plans depend on the cube poses only, rounded to ``key_pos`` m and
-``key_yaw`` rad (the plan is computed from the rounded poses), and the home
-pose, not on the arm's current joints nor on the history of the cache, so
-every process evaluating the cost (local threads, remote workers) picks the
-same grasp. Units: metres, radians.
+A plan depends on the cube poses only (rounded), so every process evaluating the cost
+picks the same grasp. Units: metres, radians. How candidates are made and chosen:
+docs/scenarios.md, "Pick-place side-grasp planner".
 """
 
 from __future__ import annotations

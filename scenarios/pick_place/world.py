@@ -1,44 +1,9 @@
 """The pick-place world: the faithful model of one episode, stepped at its fine timestep.
 
-World state layout (the faithful model's joints, shared with the rollout
-model): ``qpos (23,)`` = 7 arm joints (rad), 2 finger joints (m), cube A and
-cube B free joints (position m, quaternion w x y z); ``qvel (21,)``.
-``ctrl (9,)`` = 7 arm joint velocities (rad/s) and 2 finger velocity
-commands (ctrl units of ``ArmConfig.finger_speed_scale``).
-
-Extras of every reading (the State a bridge publishes):
-
-=======================  =======  =================================================
-name                     shape    meaning
-=======================  =======  =================================================
-``ee_pos``               (3,)     grasp point between the finger pads, m
-``ee_zaxis``             (3,)     the gripper's approach axis in the world
-``fingertip_left_pos``   (3,)     left fingertip, m
-``fingertip_right_pos``  (3,)     right fingertip, m
-``cube_a_pos``           (3,)     cube A centre, m
-``cube_a_quat``          (4,)     cube A orientation, w x y z
-``cube_b_pos``           (3,)     cube B centre, m
-``cube_b_quat``          (4,)     cube B orientation, w x y z
-``stick_pos``            (3,)     the stick's centre now, m (collision cost)
-``stick_vel``            (3,)     the stick's velocity now, m/s (collision cost)
-``place_error``          (1,)     |p_A - (p_B + cube edge z)|, m
-``place_ori_error``      (1,)     symmetric orientation error phi(A, B), 0..2
-``stick_hits``           (1,)     separate robot-stick contact episodes so far
-``cube_moves``           (1,)     cube moves applied by disturbances this episode
-``episode_seed``         (1,)     the reset's seed (the reactive hand draws from it)
-``reactive``             (1,)     1 in the ``reactive`` case (cubes are moved at
-                                  run time by the disturbance node), else 0
-=======================  =======  =================================================
-
-The sensor extras carry the scene's sensor names, so the observer reads them
-as it reads the world's sensordata; ``stick_pos`` and ``stick_vel`` and the
-cubes' poses are the costs' environment.
-
-Disturbances: ``move_object`` / ``steal`` of ``cube_a`` or ``cube_b`` to
-``pose`` (x, y, z and, given a quaternion, its yaw; without one the cube keeps
-its yaw), put down flat and at rest. ``hold`` stops the arm and keeps the
-fingers' last command: with the finger channels at zero as well the velocity
-servos stop squeezing and a held cube falls out within 0.2 s.
+``qpos (23,)``: 7 arm joints (rad), 2 finger joints (m), cube A and cube B free joints
+(position m, quaternion w x y z); ``qvel (21,)``; ``ctrl (9,)``: 7 arm joint velocities
+(rad/s), 2 finger commands. The extras of a reading and the disturbances it applies:
+docs/scenarios.md, "Pick-place world".
 """
 
 from __future__ import annotations
@@ -125,7 +90,7 @@ def flat_quat(quat: Array, field_name: str) -> Array:
 
 
 class PickPlaceWorld:
-    """The simulated world of one episode (see the module docstring).
+    """The simulated world of one episode (docs/scenarios.md, "Pick-place world").
 
     The stick (a mocap body) is moved every world step by ``stick_state`` when
     the start says it moves; robot-stick contacts are counted in
@@ -260,7 +225,8 @@ class PickPlaceWorld:
         return np.array(self.data.qpos), np.array(self.data.qvel), extras, self.time
 
     def apply_disturbance(self, disturbance: Disturbance) -> None:
-        """Move a cube (see the module docstring); :class:`FieldError` names the field."""
+        """Move a cube (docs/scenarios.md, "Pick-place world"); :class:`FieldError` names
+        the field."""
         kind, target = disturbance.kind, disturbance.target
         if kind not in MOVE_KINDS:
             raise FieldError("kind", f"pick-place supports {', '.join(MOVE_KINDS)}, not {kind!r}")

@@ -1,33 +1,9 @@
 """Push-pull cost functions (paper Sec. V-A, eq. C_push, C_pull, C_dyn_obs, phi).
 
-Every cost reads the rollout model's qpos [robot x, robot y, box x, box y,
-box yaw] and ctrl [vx, vy, suction] through ``Trajectory`` and returns
-(K, T) step costs. Weights follow the reference implementation:
-  C_dist(R, O) + C_dist(O, G) = 3 |p_R - p_O| + 30 |p_O - p_G|,
-  C_align_push = 5 h(cos theta) (the reference's 1, see docs/architecture.md),
-  C_align_pull = 7 h(-cos theta),
-  C_act_pull = w h(cos(p_O - p_R, u)), only within ``act_pull_range`` of the
-  box (the reference's gate; the paper's formula has none, and without it a
-  robot far from the box could never approach it under the pull cost).
-C_suction = w u_suction s(|p_R - p_O|) is the effort of the suction the pull
-skill runs, s being the fraction of the suction force that acts at that
-distance (1 at contact, 0 beyond the suction's reach): a control cost
-C(x, v) as the paper's eq. 7 allows; ours, not the reference's. Approaching
-the box costs nothing, holding it does:
-when pulling stops making progress, as with the robot wedged between the box
-and a corner goal, it makes pushing the cheaper alternative and the blend
-hands over; while pulling still moves the box it is far smaller than the
-progress it buys. C_room_pull = w h(m - room) is ours too: pulling moves the box
-by backing the robot away from it, and ``room`` is how far the robot's centre
-can still back away (along p_R - p_O, to the walls less its radius). A robot
-that pulls the box into a corner ends wedged there: box and walls close it in,
-and every way out first drives the box away from the goal, which no rollout of
-the horizon pays back (in process, 8 of 20 fast approaches along a corner's
-diagonal ended so with the controller at half its rate and 80 ms late). With
-less than ``room_pull_min`` m of room, pulling costs more than pushing and the
-blend hands over while the robot can still get round the box. The
-dynamic-obstacle term w exp(-|p_R - p_D,pred|) predicts the obstacle at
-constant velocity from the environment values ``dyn_pos`` and ``dyn_vel``.
+Every cost reads the rollout model's qpos [robot x, robot y, box x, box y, box yaw] and
+ctrl [vx, vy, suction] through ``Trajectory`` and returns (K, T) step costs. The terms,
+which are the paper's and which ours, and why: docs/scenarios.md, "Push-pull costs";
+the weights: :class:`CostWeights`.
 """
 
 from __future__ import annotations

@@ -1,35 +1,8 @@
 """The push-pull world and its coarser rollout model, built with ``mujoco.MjSpec``.
 
-The world model is faithful: a free-jointed box resting on the floor with
-friction, thick walls, a fine timestep. The rollout model is
-built for speed:
-the box moves on planar joints (x, y, yaw) with joint friction standing in for
-floor friction, no floor contacts, frictionless (condim 1) contacts, a coarse
-timestep with a lean solver, and the walls as four half-spaces that touch the
-box only through four small spheres at its corners (two sphere-plane contacts
-against a wall instead of four box-plane ones; a half-space cannot be
-tunnelled through at a 0.05 s step); joint limits just beyond the walls are a
-backstop.
-
-Collisions are explicit ``<pair>`` elements (robot-box, robot-obstacle,
-box-obstacle, robot-walls, box corners-walls) with every geom's
-contype/conaffinity 0, so there is no broad phase and no pair filtering at
-all: 23 fixed pair tests a step, the same contacts as the contype/conaffinity
-groups this model had before, 16 to 22 % cheaper a step (measured on the
-controller's own samples, single thread, process CPU time). A sphere robot
-instead of the cylinder was a further 20 % in contact and predicted the box
-better open-loop, but did worse in closed loop (docs/architecture.md).
-
-Both share the robot: a cylinder on two slide joints (x, y) with velocity
-actuators, and a suction actuator: a force along a spatial tendon between the robot's and
-the box's centres, full (``suction_gain``) at contact and fading linearly to
-nothing at ``suction_reach`` (the reference's 400 N within about 0.56 m).
-A tendon actuator runs inside mujoco.rollout with no Python callback; an
-adhesion actuator with margin and gap was tried and rejected: in MuJoCo 4 the
-contacts inside the margin still repel, so the robot pushes from 0.16 m away.
-
-qpos layout: world [robot x, robot y, box x y z, box quat w x y z];
-rollout [robot x, robot y, box x, box y, box yaw]. ctrl: [vx, vy, suction].
+qpos layout: world [robot x, robot y, box x y z, box quat w x y z]; rollout [robot x,
+robot y, box x, box y, box yaw]. ctrl: [vx, vy, suction]. What each model keeps and
+leaves out, and the suction: docs/scenarios.md, "Push-pull models".
 """
 
 from __future__ import annotations

@@ -1,40 +1,9 @@
 """The push-pull world: the faithful MuJoCo model stepped at its fine timestep.
 
-It owns the dynamic obstacle (a mocap box moving at constant velocity,
-bouncing back and forth between the walls), counts contacts between the
-robot and the obstacle, and maps its state to the rollout model's state.
-
-World state layout (see :func:`world_to_rollout`): ``qpos (9,)`` = robot x, y;
-box x, y, z, quaternion w x y z; ``qvel (8,)`` = robot vx, vy; box linear
-(world frame) and angular (body frame) velocity. ``ctrl (3,)`` = robot vx,
-vy (m/s) and suction in [0, 1].
-
-Extras of every reading (the State a bridge publishes):
-
-==================  =======  ==============================================
-name                shape    meaning
-==================  =======  ==============================================
-``goal``            (2,)     goal position of the box, m
-``box_pose``        (7,)     box position (m) and quaternion w x y z
-``robot_pos``       (2,)     robot position, m
-``dyn_pos``         (2,)     dynamic obstacle position, m
-``dyn_vel``         (2,)     dynamic obstacle velocity, m/s
-``contacts``        (1,)     world steps with robot-obstacle contact so far
-==================  =======  ==============================================
-
-Disturbances: ``move_object`` / ``steal`` of the ``box`` (to ``pose``: x, y
-and the quaternion's yaw, at rest on the floor; ``steal`` without a pose
-takes it to the free corner farthest from the robot), ``start_obstacle`` /
-``stop_obstacle`` of the ``dyn_obstacle`` (its planar velocity and, with a
-pose, its position).
-
-The obstacle is kinematic: nothing can stop it, so driving into a box that
-the robot holds wedged in a corner it squeezed the box out at 7 to 8 m/s
-(corner-corner seed 0). Like a person who bumps into something that does
-not give way, it turns back when the normal force of any contact it makes
-exceeds ``ArenaConfig.dyn_obstacle_max_force`` (the velocity component along
-that contact's normal is reversed, as at a wall). A box that can move is
-pushed as before.
+It owns the dynamic obstacle and maps its state to the rollout model's
+(:func:`world_to_rollout`). ``qpos (9,)``: robot x, y; box x, y, z, quaternion w x y z;
+``qvel (8,)``; ``ctrl (3,)``: robot vx, vy (m/s), suction in [0, 1]. The extras of a
+reading, the disturbances and the obstacle's bounce: docs/scenarios.md, "Push-pull world".
 """
 
 from __future__ import annotations
