@@ -1,6 +1,6 @@
 """What the controller service decides, without transport: which State and Plan it takes
 or drops, what it answers a State with, when a config change applies and the latency
-it predicts (the rules are in :mod:`.node`'s docstring). The node turns bus callbacks
+it predicts (the rules are in docs/nodes.md, "The controller"). The node turns bus callbacks
 into calls on :class:`ControlLogic` and sends what it answers; a test drives it with
 States and Plans directly (tests/services/test_control_logic.py).
 
@@ -327,7 +327,7 @@ class ControlLogic:
 
     def answer(self, state: State, stop: threading.Event | None = None) -> Answer:
         """Answer a taken State: the command sent (through ``send``) or none, by the
-        rules of the module docstring. An iteration that raises is counted
+        rules in docs/nodes.md. An iteration that raises is counted
         (``skipped``), logged and answered with no command."""
         self.next_due = self._clock() + self.control_period
         answered = self._answered

@@ -47,11 +47,11 @@ class ControllerOptions(BaseModel):
         remote: use the pool's remote workers.
         deadline_s: per-iteration rollout deadline, s of wall time
             (default: 0.8 x the scenario's control period).
-        pace: ``realtime`` or ``lockstep`` (see the module docstring).
+        pace: ``realtime`` or ``lockstep`` (docs/nodes.md, "Pacing").
         idle_command: ``none`` or ``zero``: what to send without a plan.
         seed: seed of the controller's sampler.
         predict_latency: realtime only: plan from the State predicted at the
-            time the command takes effect (see the module docstring); ``None``:
+            time the command takes effect (docs/nodes.md); ``None``:
             the scenario's default (its ``predict_latency``).
         latency_window: iterations whose median latency is the prediction's.
         plan_sync: lockstep only: before an iteration on the State of sim time
@@ -132,7 +132,7 @@ def _finite(x: Any) -> float:
 
 
 class ControllerNode(Service):
-    """The controller service of one robot (see the module docstring).
+    """The controller service of one robot (docs/nodes.md, "The controller").
 
     Args:
         bus: the bus.
