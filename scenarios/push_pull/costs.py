@@ -1,33 +1,9 @@
 """Push-pull cost functions (paper Sec. V-A, eq. C_push, C_pull, C_dyn_obs, phi).
 
-Every cost reads the rollout model's qpos [robot x, robot y, box x, box y,
-box yaw] and ctrl [vx, vy, suction] through ``Trajectory`` and returns
-(K, T) step costs. Weights follow the reference implementation:
-  C_dist(R, O) + C_dist(O, G) = 3 |p_R - p_O| + 30 |p_O - p_G|,
-  C_align_push = 5 h(cos theta) (the reference's 1, see docs/architecture.md),
-  C_align_pull = 7 h(-cos theta),
-  C_act_pull = w h(cos(p_O - p_R, u)), only within ``act_pull_range`` of the
-  box (the reference's gate; the paper's formula has none, and without it a
-  robot far from the box could never approach it under the pull cost).
-C_suction = w u_suction s(|p_R - p_O|) is the effort of the suction the pull
-skill runs, s being the fraction of the suction force that acts at that
-distance (1 at contact, 0 beyond the suction's reach): a control cost
-C(x, v) as the paper's eq. 7 allows; ours, not the reference's. Approaching
-the box costs nothing, holding it does:
-when pulling stops making progress, as with the robot wedged between the box
-and a corner goal, it makes pushing the cheaper alternative and the blend
-hands over; while pulling still moves the box it is far smaller than the
-progress it buys. C_room_pull = w h(m - room) is ours too: pulling moves the box
-by backing the robot away from it, and ``room`` is how far the robot's centre
-can still back away (along p_R - p_O, to the walls less its radius). A robot
-that pulls the box into a corner ends wedged there: box and walls close it in,
-and every way out first drives the box away from the goal, which no rollout of
-the horizon pays back (in process, 8 of 20 fast approaches along a corner's
-diagonal ended so with the controller at half its rate and 80 ms late). With
-less than ``room_pull_min`` m of room, pulling costs more than pushing and the
-blend hands over while the robot can still get round the box. The
-dynamic-obstacle term w exp(-|p_R - p_D,pred|) predicts the obstacle at
-constant velocity from the environment values ``dyn_pos`` and ``dyn_vel``.
+Every cost reads the rollout model's qpos [robot x, robot y, box x, box y, box yaw] and
+ctrl [vx, vy, suction] through ``Trajectory`` and returns (K, T) step costs. The terms,
+which are the paper's and which ours, and why: docs/scenarios.md, "Push-pull costs";
+the weights: :class:`CostWeights`.
 """
 
 from __future__ import annotations
@@ -52,22 +28,84 @@ YAW = 4
 
 
 class CostWeights(BaseModel):
-    """Weights of the push-pull costs (the same for every skill)."""
+    """Weights of the push-pull costs (the same for every skill); each field's description
+    says what it weighs, its unit and where its value comes from (docs/scenarios.md)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    robot_box: float = Field(default=3.0, ge=0)
-    box_goal: float = Field(default=30.0, ge=0)
-    ori: float = Field(default=3.0, ge=0)
-    align_push: float = Field(default=5.0, ge=0)
-    align_pull: float = Field(default=7.0, ge=0)
-    act_pull: float = Field(default=1.8, ge=0)
-    act_pull_range: float = Field(default=0.5, gt=0)
-    dyn_obs: float = Field(default=20.0, ge=0)
-    suction: float = Field(default=15.0, ge=0)
-    room_pull: float = Field(default=20.0, ge=0, description="per metre of room lacking")
-    room_pull_min: float = Field(default=0.8, gt=0, description="room a pull needs, m")
-    goal_yaw: float = 0.0
+    robot_box: float = Field(
+        default=3.0,
+        ge=0,
+        description="C_dist(R, O): per m of robot-box centre distance (paper eq. C_push, C_pull;"
+        " reference 3)",
+    )
+    box_goal: float = Field(
+        default=30.0,
+        ge=0,
+        description="C_dist(O, G): per m of box-goal distance (paper eq. C_push, C_pull;"
+        " reference 3 x 10)",
+    )
+    ori: float = Field(
+        default=3.0,
+        ge=0,
+        description="C_ori(O, G): per unit of phi(box, goal) about z, 0..2 (paper eq. phi;"
+        " the reference has the term, its weight is not recorded: ours)",
+    )
+    align_push: float = Field(
+        default=5.0,
+        ge=0,
+        description="C_align_push: per unit of h(cos theta), the robot not behind the box"
+        " (paper eq. C_align_push; reference 1, ours 5: with 1 a robot on the wrong side"
+        " near a corner stayed)",
+    )
+    align_pull: float = Field(
+        default=7.0,
+        ge=0,
+        description="C_align_pull: per unit of h(-cos theta), the robot not between box and"
+        " goal (paper eq. C_align_pull; reference 7)",
+    )
+    act_pull: float = Field(
+        default=1.8,
+        ge=0,
+        description="C_act_pull: per unit of h(cos) of the command towards the box, within"
+        " act_pull_range (paper eq. C_act_pull; reference 3 x 0.6)",
+    )
+    act_pull_range: float = Field(
+        default=0.5,
+        gt=0,
+        description="robot-box centre distance within which C_act_pull acts, m (the"
+        " reference's gate; the paper's formula has none)",
+    )
+    dyn_obs: float = Field(
+        default=20.0,
+        ge=0,
+        description="C_dyn_obs: per unit of exp(-|p_R - p_D,pred| / 1 m), the obstacle"
+        " predicted at constant velocity (paper eq. C_dyn_obs; weight ours, the reference's"
+        " is not recorded)",
+    )
+    suction: float = Field(
+        default=15.0,
+        ge=0,
+        description="C_suction, pull only: per unit of suction command times the share of"
+        " the suction force acting at that distance (ours, a control cost as paper eq. 7"
+        " allows)",
+    )
+    room_pull: float = Field(
+        default=20.0,
+        ge=0,
+        description="C_room_pull, pull only: per m of room behind the robot lacking below"
+        " room_pull_min (ours: a pull wedged in a corner)",
+    )
+    room_pull_min: float = Field(
+        default=0.8,
+        gt=0,
+        description="room behind the robot (to the walls) a pull needs, m (ours)",
+    )
+    goal_yaw: float = Field(
+        default=0.0,
+        description="the goal frame's yaw that C_ori measures against, rad (paper eq. phi's"
+        " Sigma_G; the reference's goal is axis-aligned)",
+    )
 
 
 def _norm(x: Array, y: Array) -> Array:
