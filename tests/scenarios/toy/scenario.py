@@ -1,7 +1,7 @@
 """A third scenario in a few dozen lines: a point robot reaches a goal past an obstacle.
 
 Registered by ``M3P2I_SCENARIOS=tests.scenarios.toy.scenario:ToyScenario`` only;
-no other file knows its name (tests/scenarios/test_toy.py runs it through
+no other file knows its name (tests/stack/test_toy_scenario.py runs it through
 ``run``, ``up`` and ``bench speed``).
 """
 
