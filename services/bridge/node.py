@@ -65,6 +65,11 @@ States at the control period (in realtime the first of each ``control_period`` o
 time, in lock-step every one), for the services that work at the control rate: the
 observer, the injector and a follower receive a quarter of the States of a 100 Hz
 bridge, the controller all of them (it plans from the newest).
+
+These decisions are :class:`~.logic.BridgeLogic`'s, which runs without transport (its
+:class:`~.logic.Tick` names what the robot does at each tick: drive with a command, or
+hold and why; republish or hold-step in lock-step); this node turns the bus's callbacks
+into calls on it, does to the robot what it answers, and publishes.
 """
 
 from __future__ import annotations
@@ -72,7 +77,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from typing import Literal
+from typing import Generic, Literal, TypeVar, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -94,11 +99,18 @@ from ..runtime.bus import Bus, Publisher
 from ..runtime.service import Service
 from .base import RobotBridge
 from .guard import GuardConfig, parse_guard
+from .logic import (
+    Apply,
+    BridgeLogic,
+    BridgeSettings,
+    Refusal,
+    command_limits,
+    guard_limits,
+)
 
 __all__ = ["AutoStart", "BridgeConfig", "BridgeNode"]
 
-#: Two sim times closer than this are the same tick, s.
-SIM_TIME_TOLERANCE = 1e-6
+T = TypeVar("T")
 
 
 class AutoStart(BaseModel):
@@ -192,6 +204,22 @@ class BridgeConfig(BaseModel):
         return self
 
 
+class _OfLogic(Generic[T]):
+    """A read-only attribute of the node that is its logic's (``node.steps`` is
+    ``node.logic.steps``): the counters and flags monitors and tests read."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._name = name
+
+    def __get__(self, node: BridgeNode | None, owner: type | None = None) -> T:
+        if node is None:
+            raise AttributeError(f"{self._name}: an attribute of a BridgeNode's logic")
+        return cast(T, getattr(node.logic, self._name))
+
+    def __set__(self, node: BridgeNode, value: T) -> None:
+        raise AttributeError(f"{self._name} is the logic's: read-only on the node")
+
+
 class BridgeNode(Service):
     """Publishes the robot's State, applies Commands and Disturbances, answers resets.
 
@@ -204,17 +232,29 @@ class BridgeNode(Service):
         health_period: seconds between Health messages.
         owns_bus: close the bus on shutdown.
 
-    Attributes (counters, read them for monitoring or tests):
-        published: States published; republished: lockstep re-sends of a State;
-        steps: lockstep steps taken on a command; timeout_steps: lockstep
-        ``hold-step`` steps; held_ticks: realtime ticks spent holding;
-        disturbances: disturbances applied; clamped: commands clamped to the limits;
-        estopped: whether the emergency stop holds the robot; guard_reason: why the
-        guard holds it ("" when it does not); guard_trips: times it tripped; dropped:
-        commands dropped while either held it; command_latency: realtime: s of sim
-        time from the newest applied command's ``for_sim_time`` to the tick that
-        first applied it (sent in every State; ``None`` before one, in lock-step).
+    ``logic`` (:class:`~.logic.BridgeLogic`) decides what the robot does; its counters
+    and flags read here too (``node.steps`` is ``node.logic.steps``), for monitoring or
+    tests: republished, steps, timeout_steps, held_ticks, clamped, dropped, estopped,
+    estop_reason, guard_reason, guard_trips, command_latency (sent in every State),
+    holding, driving, held_by, episode. The node's own: published: States published;
+    disturbances: disturbances applied.
     """
+
+    episode = _OfLogic[int]()
+    holding = _OfLogic[bool]()
+    driving = _OfLogic[bool]()
+    held_by = _OfLogic[Literal["", "estop", "guard", "watchdog"]]()
+    republished = _OfLogic[int]()
+    steps = _OfLogic[int]()
+    timeout_steps = _OfLogic[int]()
+    held_ticks = _OfLogic[int]()
+    clamped = _OfLogic[int]()
+    dropped = _OfLogic[int]()
+    estopped = _OfLogic[bool]()
+    estop_reason = _OfLogic[str]()
+    guard_reason = _OfLogic[str]()
+    guard_trips = _OfLogic[int]()
+    command_latency = _OfLogic[float | None]()
 
     def __init__(
         self,
@@ -236,123 +276,39 @@ class BridgeNode(Service):
             owns_bus=owns_bus,
         )
         self.bridge = bridge
-        self.config = config or BridgeConfig()
-        if self.config.clock == "lockstep" and not bridge.simulated:
+        self.config = c = config or BridgeConfig()
+        if c.clock == "lockstep" and not bridge.simulated:
             raise ValueError(
                 f"clock 'lockstep' needs a simulated robot, not {type(bridge).__name__}"
             )
-        # _cond guards the world and the episode; _cmd_came (its own lock, taken
-        # after _cond when both are) guards the command slot, so that the command
-        # handler, on the transport's thread, never waits for a world step
-        self._cond = threading.Condition()
-        self._cmd_came = threading.Condition()
-        self._episode = 0
-        self._cmd: Command | None = None
-        self._cmd_received = 0.0
+        settings = BridgeSettings(
+            robot=self.keys.robot, clock=c.clock, command_timeout=c.command_timeout,
+            control_period=c.control_period, lockstep_wait=c.lockstep_wait,
+            lockstep_on_timeout=c.lockstep_on_timeout,
+            limits=command_limits(bridge, c.ctrl_min, c.ctrl_max),
+            guard=guard_limits(bridge, c.guard), state_size=bridge.state_size,
+        )  # fmt: skip
+        self.logic = BridgeLogic(settings, bridge.check_ctrl, log=self.log)
+        # _world serialises the robot's calls and the logic's ticks; the command handler,
+        # on the transport's thread, takes only the logic's own lock, so that it never
+        # waits for a world step
+        self._world = threading.Condition()
         self._state_pub: Publisher[State] | None = None
         self._paced_pub: Publisher[State] | None = None
-        self._paced_at: tuple[int, int] = (0, -1)  # (episode, control period) last paced
         self._applied_pub: Publisher[Disturbance] | None = None
         self._thread: threading.Thread | None = None
-        self.holding = True
         self.published = 0
-        self.republished = 0
-        self.steps = 0
-        self.timeout_steps = 0
-        self.held_ticks = 0
         self.disturbances = 0
-        self.clamped = 0
-        self.estopped = False
-        self.estop_reason = ""
-        self.guard_reason = ""  # why the guard holds the robot ("" when it does not)
-        self.guard_trips = 0
-        self.dropped = 0  # commands dropped while the emergency stop or the guard held
-        self.driving = False
-        self._controllers: set[str] = set()
-        self.limits = self._limits()
-        self.guard = self._guard_config()
-        self.command_latency: float | None = None
-        self._applied: Command | None = None  # the newest command applied (realtime)
-        self._sim_time = 0.0  # of the newest State: the world's time until the next step
 
     @property
-    def episode(self) -> int:
-        """Current episode id (0 before the first reset)."""
-        return self._episode
-
-    def _limits(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The command limits (nu,) x 2: the config's where given, else the robot's."""
-        robot = self.bridge.ctrl_limits()
-        nu = self.bridge.nu
-        lo = None if robot is None else np.asarray(robot[0], np.float64)
-        hi = None if robot is None else np.asarray(robot[1], np.float64)
-        cfg = self.config
-        if cfg.ctrl_min is not None:
-            lo = np.asarray(cfg.ctrl_min, np.float64)
-        if cfg.ctrl_max is not None:
-            hi = np.asarray(cfg.ctrl_max, np.float64)
-        if lo is None and hi is None:
-            return None
-        lo = np.full(nu, -np.inf) if lo is None else lo
-        hi = np.full(nu, np.inf) if hi is None else hi
-        if lo.shape != (nu,) or hi.shape != (nu,):
-            raise ValueError(f"ctrl_min/ctrl_max: need {nu} limits, one per command channel")
-        return lo, hi
-
-    def _guard_config(self) -> GuardConfig | None:
-        """The guard: the config's if given, else the robot's (None when it checks nothing)."""
-        guard = self.config.guard if self.config.guard is not None else self.bridge.guard_limits()
-        if guard is None or guard.empty:
-            return None
-        if self.bridge.state_size is not None:
-            guard.check_size(self.bridge.state_size[0])
-        return guard
-
-    def _reading_problem(self, qpos: np.ndarray, qvel: np.ndarray) -> str | None:
-        """Why a reading must hold the robot: the wrong sizes for the robot's declared
-        ``state_size``, or outside the guard's limits; None when it may drive."""
-        size = self.bridge.state_size
-        if size is not None and (qpos.shape != (size[0],) or qvel.shape != (size[1],)):
-            return (
-                f"the robot's reading has qpos {qpos.shape} and qvel {qvel.shape}, not "
-                f"({size[0]},) and ({size[1]},)"
-            )
-        return None if self.guard is None else self.guard.violation(qpos)
-
-    def _trip(self, reason: str) -> None:
-        """The guard trips (``_cond`` held): hold the robot now, until cleared or a reset."""
-        with self._cmd_came:
-            self.guard_reason = reason
-            self._cmd = None
-            self._cmd_came.notify_all()
-        self.bridge.hold()
-        self.holding = True
-        self.driving = False
-        self.guard_trips += 1
-        self.status = "degraded"
-        self.reject(self.keys.state, f"guard: {reason}")
-        self.log.error(
-            "guard tripped: %s; holding the robot until `m3p2i estop --clear` or a reset", reason
-        )
+    def limits(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The command limits (nu,) x 2 every command is clamped to (None: none)."""
+        return self.logic.settings.limits
 
     @property
-    def held_by(self) -> Literal["", "estop", "guard", "watchdog"]:
-        """Why the robot is held now (``""``: it is driven)."""
-        if self.estopped:
-            return "estop"
-        if self.guard_reason:
-            return "guard"
-        return "watchdog" if self.holding else ""
-
-    def status_message(self) -> BridgeStatus:
-        """The reply of ``bridge/status``."""
-        return BridgeStatus(
-            sim_time=self._sim_time, robot=self.keys.robot, episode=self._episode,
-            driving=self.driving and not self.holding, held_by=self.held_by,
-            estop_reason=self.estop_reason[:200] if self.estopped else "",
-            guard=self.guard_reason[:400], clamped=self.clamped, dropped=self.dropped,
-            guard_trips=self.guard_trips, held_ticks=self.held_ticks,
-        )  # fmt: skip
+    def guard(self) -> GuardConfig | None:
+        """The guard every reading is checked by (None: it checks nothing)."""
+        return self.logic.settings.guard
 
     # -- Service hooks --------------------------------------------------------------
     def setup(self) -> None:
@@ -364,7 +320,7 @@ class BridgeNode(Service):
         # transport's thread, one thread hand-off less per control step
         self.bus.subscribe(self.keys.cmd, Command, self._on_command, on_transport_thread=True)
         self.bus.subscribe_liveliness(
-            self.keys.liveliness_service("m3p2i"), self._on_controller_token
+            self.keys.liveliness_service("m3p2i"), self.logic.controller_token
         )
         self._applied_pub = self.bus.publisher(self.keys.disturbance, Disturbance)
         self.bus.queryable(
@@ -390,63 +346,24 @@ class BridgeNode(Service):
 
     def teardown(self) -> None:
         """Stop the clock thread and hold the robot."""
-        with self._cond:
-            self._cond.notify_all()
-        with self._cmd_came:
-            self._cmd_came.notify_all()
+        with self._world:
+            self._world.notify_all()
+        self.logic.wake()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
-        with self._cond:
+        with self._world:
             self.bridge.hold()
 
     # -- handlers -------------------------------------------------------------------
+    def _refused(self, refusal: Refusal) -> None:
+        key = {"cmd": self.keys.cmd, "state": self.keys.state,
+               "estop": self.keys.bridge_estop}[refusal.stream]  # fmt: skip
+        self.reject(key, refusal.reason, counter=refusal.counter)
+
     def _on_command(self, cmd: Command) -> None:
-        key = self.keys.cmd
-        if cmd.robot != self.keys.robot:
-            self.reject(key, f"command for robot {cmd.robot!r}")
-            return
-        try:
-            ctrl = self.bridge.check_ctrl(cmd.ctrl)
-        except FieldError as exc:
-            self.reject(key, str(exc))
-            return
-        if self.limits is not None:
-            lo, hi = self.limits
-            clamped = np.clip(ctrl, lo, hi)
-            if not np.array_equal(clamped, ctrl):
-                self.clamped += 1
-                if self.log_limit.due("clamped", self.clamped) is not None:
-                    self.log.warning("clamped a command to the limits (%d so far)", self.clamped)
-                cmd = cmd.model_copy(update={"ctrl": clamped})
-        with self._cmd_came:
-            if self.estopped or self.guard_reason:
-                self.dropped += 1
-                why = "emergency stop" if self.estopped else "the guard holds the robot"
-                self.reject(key, f"{why}: commands are dropped", counter="dropped")
-                return
-            if cmd.episode != self._episode or self._episode == 0:
-                why = f"command of episode {cmd.episode}, the bridge is in episode {self._episode}"
-                self.reject(key, why, counter="dropped")
-                return
-            if cmd.for_sim_time > self._sim_time + SIM_TIME_TOLERANCE:
-                self.reject(key, f"command for t={cmd.for_sim_time:.3f} s, ahead of the "
-                            f"bridge's clock (t={self._sim_time:.3f} s)")  # fmt: skip
-                return
-            held = self._cmd
-            if (
-                held is not None
-                and held.episode == cmd.episode
-                and cmd.for_sim_time <= held.for_sim_time + SIM_TIME_TOLERANCE
-            ):
-                why = (
-                    f"command for t={cmd.for_sim_time:.3f} s, not newer than the one held "
-                    f"(t={held.for_sim_time:.3f} s)"
-                )
-                self.reject(key, why, counter="dropped")
-                return
-            self._cmd = cmd
-            self._cmd_received = time.monotonic()
-            self._cmd_came.notify_all()
+        refusal = self.logic.offer_command(cmd)
+        if refusal is not None:
+            self._refused(refusal)
 
     def _on_disturbance(self, disturbance: Disturbance) -> Ack:
         """Apply ``disturbance``; the Ack says so, or why not (the robot's reason)."""
@@ -455,8 +372,8 @@ class BridgeNode(Service):
             why = f"robot: this bridge is {self.keys.robot!r}'s, not {disturbance.robot!r}'s"
             self.reject(key, why)
             return Ack(ok=False, error=why)
-        with self._cond:
-            if self._episode == 0:
+        with self._world:
+            if self.logic.episode == 0:
                 self.reject(key, "no episode yet")
                 return Ack(ok=False, error="episode: no episode yet")
             try:
@@ -465,85 +382,47 @@ class BridgeNode(Service):
                 self.reject(key, str(exc))
                 return Ack(ok=False, error=str(exc))
             self.disturbances += 1
-            applied = disturbance.model_copy(update={"sim_time": self._sim_time})
+            applied = disturbance.model_copy(update={"sim_time": self.logic.sim_time})
         assert self._applied_pub is not None
         self._applied_pub.put(applied.model_copy(update={"seq": self._applied_pub.next_seq()}))
         self.log.info("applied %s on %s", disturbance.kind, disturbance.target)
         return Ack(ok=True)
 
-    def _on_controller_token(self, key: str, alive: bool) -> None:
-        """A controller's token came or went; with none left, hold now (do not wait for
-        the command watchdog): the controller that drove the robot is gone."""
-        with self._cmd_came:
-            if alive:
-                self._controllers.add(key)
-                return
-            self._controllers.discard(key)
-            if self._controllers:
-                return
-            self._cmd = None  # the clock thread holds at its next tick
-            self._cmd_came.notify_all()
-        self.log.warning("no controller is alive (%s went): holding the robot", key)
-
     def _on_estop(self, request: Estop) -> Ack:
         """Engage or clear the emergency stop: engaged, the robot is held at once (and
         the clock thread holds it at every tick); cleared, the guard's hold goes too."""
-        if request.robot != self.keys.robot:
-            why = f"robot: this bridge is {self.keys.robot!r}'s, not {request.robot!r}'s"
-            self.reject(self.keys.bridge_estop, why)
-            return Ack(ok=False, error=why)
-        with self._cond:
-            with self._cmd_came:
-                self.estopped = request.engage
-                self._cmd = None
-                guard = self.guard_reason
-                if not request.engage:
-                    self.guard_reason = ""
-                self._cmd_came.notify_all()
-            if request.engage:
-                self.estop_reason = request.reason or "no reason given"
-                self.bridge.hold()
-                self.holding = True
-                self.driving = False
-                self.status = "degraded"
-            else:
-                self.status = "ok"
-            self._cond.notify_all()
-        if request.engage:
-            self.log.warning("emergency stop engaged: %s", self.estop_reason)
-        else:
-            self.log.warning("emergency stop cleared: %s", request.reason or "no reason given")
-            if guard:
-                self.log.warning("guard cleared (it had tripped: %s)", guard)
+        with self._world:
+            refusal = self.logic.estop(request)
+            if refusal is None:
+                if request.engage:
+                    self.bridge.hold()
+                self.status = "degraded" if request.engage else "ok"
+                self._world.notify_all()
+        if refusal is not None:
+            self._refused(refusal)
+            return Ack(ok=False, error=refusal.reason)
         return Ack(ok=True)
 
     def _on_status(self, request: InfoRequest) -> BridgeStatus:
-        with self._cond:
-            return self.status_message()
+        with self._world:
+            return self.logic.status()
 
     def _on_reset(self, request: ResetRequest) -> ResetReply:
-        with self._cond:
+        with self._world:
             try:
                 episode = self.bridge.reset(request)
             except FieldError as exc:
                 self.log.warning("reset refused: %s", exc)
-                return ResetReply(ok=False, error=str(exc), episode=self._episode)
+                return ResetReply(ok=False, error=str(exc), episode=self.logic.episode)
             except Exception as exc:
                 self.log.exception("reset failed")
                 return ResetReply(
-                    ok=False, error=f"{type(exc).__name__}: {exc}", episode=self._episode
+                    ok=False, error=f"{type(exc).__name__}: {exc}", episode=self.logic.episode
                 )
-            with self._cmd_came:
-                self._episode = episode
-                self._cmd = None
-                guard, self.guard_reason = self.guard_reason, ""  # checked again next tick
-                self._cmd_came.notify_all()
-            if guard and not self.estopped:
+            guard = self.logic.reset(episode)
+            if guard and not self.logic.estopped:
                 self.status = "ok"
-            self._applied = None
-            self.command_latency = None
-            self.holding = True
-            self._cond.notify_all()
+            self._world.notify_all()
         self.log.info("reset: episode %d (%s, seed %d)", episode, request.case, request.seed)
         return ResetReply(ok=True, episode=episode)
 
@@ -563,66 +442,47 @@ class BridgeNode(Service):
         return run
 
     def _publish_state(self) -> float:
-        """Publish the current State (lock held); return its sim time."""
-        assert self._state_pub is not None
+        """Publish the current State (``_world`` held); return its sim time."""
+        assert self._state_pub is not None and self._paced_pub is not None
         qpos, qvel, extras, sim_time = self.bridge.read_state()
         qpos, qvel = np.asarray(qpos, dtype=np.float64), np.asarray(qvel, dtype=np.float64)
-        if not self.guard_reason:
-            problem = self._reading_problem(qpos, qvel)
-            if problem is not None:
-                self._trip(problem)  # held before the State that shows it goes out
-        self._sim_time = sim_time  # before the State is out: its command may come at once
+        trip = self.logic.reading(qpos, qvel, sim_time)
+        if trip is not None:  # held before the State that shows it goes out
+            self.bridge.hold()
+            self.status = "degraded"
+            self._refused(trip)
         state = State(
             seq=self._state_pub.next_seq(),
             sim_time=sim_time,
             robot=self.keys.robot,
             scenario=self.bridge.scenario,
-            episode=self._episode,
+            episode=self.logic.episode,
             qpos=qpos,
             qvel=qvel,
             extras={k: np.asarray(v, dtype=np.float64) for k, v in extras.items()},
-            command_latency=self.command_latency,
+            command_latency=self.logic.command_latency,
         )
         self._state_pub.put(state)
         self.published += 1
-        # the paced stream: every State in lock-step, else the first of each control period
-        period = (self._episode, int(sim_time / self.config.control_period + 1e-6))
-        if self.config.clock == "lockstep" or period != self._paced_at:
-            assert self._paced_pub is not None
+        if self.logic.paced(sim_time):
             self._paced_pub.put(state)
-            self._paced_at = period
         return sim_time
 
     def _realtime_loop(self) -> None:
         period = 1.0 / self.config.state_rate
-        timeout = self.config.command_timeout
+        logic = self.logic
         next_tick = time.monotonic()
         while not self.stop_event.is_set():
-            with self._cond:
-                if self._episode == 0:
-                    self._cond.wait(0.1)
+            with self._world:
+                if logic.episode == 0:
+                    self._world.wait(0.1)
                     next_tick = time.monotonic()
                     continue
-                with self._cmd_came:
-                    cmd, received = self._cmd, self._cmd_received
-                    stopped = self.estopped or bool(self.guard_reason)
-                fresh = cmd is not None and time.monotonic() - received <= timeout
-                if fresh and cmd is not None and not stopped:
-                    if cmd is not self._applied:
-                        self._applied = cmd
-                        self.command_latency = max(self._sim_time - cmd.for_sim_time, 0.0)
-                    self.bridge.apply_command(cmd.ctrl)
-                    if self.holding:
-                        self.log.info("commands fresh again: driving")
-                    self.holding = False
-                    self.driving = True
+                tick = logic.command_at(time.monotonic(), logic.sim_time)
+                if tick.apply is Apply.DRIVE:
+                    self.bridge.apply_command(tick.ctrl)
                 else:
                     self.bridge.hold()
-                    if not self.holding and not stopped:
-                        self.log.warning("no command for %.3f s: holding the robot", timeout)
-                    self.holding = True
-                    self.driving = False
-                    self.held_ticks += 1
                 if self.bridge.simulated:
                     self.bridge.advance(period)
                 self._publish_state()
@@ -633,69 +493,25 @@ class BridgeNode(Service):
             elif delay > 0:
                 self.stop_event.wait(delay)
 
-    def _matching(self, episode: int, sim_time: float) -> Command | None:
-        """The stored command if it is for ``episode`` at ``sim_time`` (``_cmd_came`` held)."""
-        cmd = self._cmd
-        if (
-            cmd is not None
-            and cmd.episode == episode
-            and abs(cmd.for_sim_time - sim_time) <= SIM_TIME_TOLERANCE
-        ):
-            return cmd
-        return None
-
-    def _await_command(self, episode: int, sim_time: float) -> Command | None:
-        """Wait up to ``lockstep_wait`` s for the command of (``episode``, ``sim_time``).
-
-        ``None`` on timeout, stop or a reset (the world's lock is not held meanwhile).
-        """
-        deadline = time.monotonic() + self.config.lockstep_wait
-        with self._cmd_came:
-            while True:
-                cmd = self._matching(episode, sim_time)
-                if cmd is not None or self.stop_event.is_set() or self._episode != episode:
-                    return cmd
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return None
-                self._cmd_came.wait(min(remaining, 0.1))
-
     def _lockstep_loop(self) -> None:
-        cfg = self.config
+        period = self.config.control_period
+        logic = self.logic
         while not self.stop_event.is_set():
-            with self._cond:
-                if self._episode == 0:
-                    self._cond.wait(0.1)
+            with self._world:
+                if logic.episode == 0:
+                    self._world.wait(0.1)
                     continue
-                episode = self._episode
+                episode = logic.episode
                 sim_time = self._publish_state()
-            cmd = self._await_command(episode, sim_time)
-            with self._cond:
-                if self.stop_event.is_set() or self._episode != episode:
+            cmd = logic.await_command(episode, sim_time, self.stop_event)
+            with self._world:
+                if self.stop_event.is_set():
                     continue
-                if cmd is not None and (self.estopped or self.guard_reason):
-                    cmd = None  # held: the State is republished until cleared
-                if cmd is not None:
-                    self.bridge.apply_command(cmd.ctrl)
-                    self.bridge.advance(cfg.control_period)
-                    with self._cmd_came:
-                        if self._cmd is cmd:
-                            self._cmd = None
-                    self.holding = False
-                    self.driving = True
-                    self.steps += 1
-                elif cfg.lockstep_on_timeout == "hold-step":
+                tick = logic.lockstep_step(episode, sim_time, cmd)
+                if tick.apply is Apply.DRIVE:
+                    self.bridge.apply_command(tick.ctrl)
+                    self.bridge.advance(period)
+                    logic.used(tick)
+                elif tick.apply is Apply.HOLD_STEP:
                     self.bridge.hold()
-                    self.bridge.advance(cfg.control_period)
-                    self.holding = True
-                    self.timeout_steps += 1
-                    self.log.warning("no command for t=%.3f s: held and stepped", sim_time)
-                else:
-                    self.republished += 1
-                    if self.log_limit.due("republished", self.republished) is not None:
-                        self.log.warning(
-                            "no command for t=%.3f s within %.1f s: republishing (%d so far)",
-                            sim_time,
-                            cfg.lockstep_wait,
-                            self.republished,
-                        )
+                    self.bridge.advance(period)
