@@ -51,8 +51,8 @@ def _lost_under_jam(control: bool) -> tuple[int, int]:
             big = b"\0" * JUNK
 
             def flood() -> None:  # to the subscriber, through the same router
-                for _ in range(8):
-                    jam.put_bytes(KEYS.state, big)
+                for _ in range(8):  # blocking: on a loaded host a jam dropped is no jam
+                    jam.put_bytes(KEYS.state, big, block=True)
 
             th = threading.Thread(target=flood)
             th.start()
@@ -75,12 +75,8 @@ def _lost_under_jam(control: bool) -> tuple[int, int]:
 
 
 def test_the_control_stream_is_not_dropped_by_a_jam() -> None:
-    # the jam's own puts go at the default priority: on a loaded host Zenoh may drop all
-    # eight before they reach the subscriber, and then nothing was jammed; such a run
-    # is made again (at most three runs), and one whose jam arrived must lose nothing
-    for _ in range(3):
-        lost, jam_arrived = _lost_under_jam(control=True)
-        if jam_arrived:
-            break
-    assert jam_arrived >= 1, "in three runs no junk payload reached the subscriber"
+    # the jam's puts block rather than drop (put_bytes(block=True)), so that every run is
+    # jammed, also on a loaded host where Zenoh would drop them at the default priority
+    lost, jam_arrived = _lost_under_jam(control=True)
+    assert jam_arrived >= 1, "no junk payload reached the subscriber"
     assert lost == 0
