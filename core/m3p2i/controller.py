@@ -11,8 +11,12 @@ asks for its own count):
   S_i(V_k) = sum_t gamma^t C_i(x_{t,k}, v_{t,k})                     (eq. 8)
   w_i, beta_i from Alg. 2; mu_i = sum_k w_i(V_k) V_k                    (eq. 9-12)
   w~ over all N K samples; u = (1 - alpha_u) u + alpha_u sum_k w~_k V_k (eq. 13-14)
-then u_0 is the command and u and every mu_i are shifted back one step.
-With N = 1 this is classic MPPI with Halton-spline noise.
+then u_0 is the command and u and every mu_i are shifted back one step: the warm start of
+an iteration one control period later. When the next iteration plans from a State more
+or less than one period later (a realtime controller that overran its period, or one
+that iterates on every new State), :meth:`M3P2I.advance` shifts them by the periods that
+passed instead, fractional steps interpolated. With N = 1 this is classic MPPI with
+Halton-spline noise.
 """
 
 from __future__ import annotations
@@ -133,6 +137,28 @@ def _shift(seq: Array) -> Array:
     return out
 
 
+#: Shifts this close to a whole number of steps are that number (sim times are sums of
+#: timesteps, so one control period of a lock-step episode is 1 +- 1e-12 periods).
+WHOLE_STEP_TOLERANCE = 1e-6
+
+
+def shift_by(seq: Array, steps: float) -> Array:
+    """Back-shift a (T, nu) sequence by ``steps`` >= 0 (fractional: linear between the two
+    rows around it), repeating the last entry past the end. A whole number of steps
+    copies rows exactly (``shift_by(s, 1)`` is :func:`_shift`'s, to the bit)."""
+    if not steps >= 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    T = len(seq)
+    whole = round(steps)
+    if abs(steps - whole) <= WHOLE_STEP_TOLERANCE:
+        return seq[np.minimum(np.arange(T) + whole, T - 1)].copy()
+    n = int(np.floor(steps))
+    frac = steps - n
+    lo = seq[np.minimum(np.arange(T) + n, T - 1)]
+    hi = seq[np.minimum(np.arange(T) + n + 1, T - 1)]
+    return (1.0 - frac) * lo + frac * hi
+
+
 class M3P2I:
     """The multi-modal MPPI controller; see the module docstring for the method."""
 
@@ -153,6 +179,35 @@ class M3P2I:
         self.betas: dict[str, float] = {}
         self.beta_blend = self.cfg.beta_init
         self._ready: Array | None = None  # noise drawn ahead by prepare()
+        # the last plan and means before their back-shift (None before the first)
+        self._unshifted: tuple[Array, dict[str, Array]] | None = None
+
+    def warm_from(self, other: M3P2I) -> None:
+        """Go on from ``other``'s means, temperatures and last plan (a controller of the
+        same horizon and controls, made for a new configuration)."""
+        if (other.T, other.nu) != (self.T, self.nu):
+            raise ValueError(f"horizon and controls {(other.T, other.nu)} != {(self.T, self.nu)}")
+        self.u = other.u.copy()
+        self.means = dict(other.means)
+        self.betas = dict(other.betas)
+        self.beta_blend = other.beta_blend
+        self._unshifted = other._unshifted
+
+    def advance(self, steps: float) -> None:
+        """The next iteration plans from ``steps`` control periods after the last one (its
+        State's sim time minus the last's, over the period): u and every mean become the
+        last iteration's shifted back by ``steps`` (:func:`shift_by`) instead of the one
+        step :meth:`update` assumed. ``advance(1)`` changes nothing; before the first
+        iteration nothing is shifted."""
+        if self._unshifted is None:
+            return
+        plan, means = self._unshifted
+        if abs(steps - 1.0) <= WHOLE_STEP_TOLERANCE:
+            return  # update's own shift
+        self.u = shift_by(plan, steps)
+        for key in self.means:
+            if key in means:
+                self.means[key] = shift_by(means[key], steps)
 
     def prepare(self, alternatives: Sequence[Alternative]) -> None:
         """Draw the next iteration's noise now, for ``alternatives``' sample counts: a
@@ -253,6 +308,7 @@ class M3P2I:
                 rep.weight_share = float(blend.weights[g.start : g.stop].sum())
         plan = np.clip(self.u, self.u_min, self.u_max)
         command = plan[0].copy()
+        self._unshifted = (plan, dict(self.means))
         self.u = _shift(plan)
         for key in self.means:
             self.means[key] = _shift(self.means[key])
