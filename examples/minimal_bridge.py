@@ -15,7 +15,9 @@ fields; a numpy array is the map ``{"dtype": "float64", "shape": [n], "data":
   ``m3p2i/<robot>/state/paced`` too: the stream the observer and the other services
   at the control rate take;
 - applies the newest ``Command`` from ``m3p2i/<robot>/cmd`` (episode and robot
-  checked; held when the newest is older than ``--command-timeout`` s);
+  checked; held when the newest is older than ``--command-timeout`` s), playing its
+  ``plan`` when it has one: at each tick the row for the sim time (row k from
+  ``plan_start + k * plan_step``), held past the last row;
 - answers ``m3p2i/<robot>/bridge/reset`` (``ResetRequest -> ResetReply``: the
   file's own case and seed only) and ``m3p2i/<robot>/bridge/estop``
   (``Estop -> Ack``);
@@ -36,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import struct
 import sys
@@ -59,6 +62,20 @@ def array(values: Any) -> dict[str, Any]:
     return {"dtype": "float64", "shape": [len(flat)], "data": struct.pack(f"<{len(flat)}d", *flat)}
 
 
+def matrix(value: Any) -> list[list[float]] | None:
+    """The rows of a wire array map of two dimensions (None if it is not one)."""
+    if not isinstance(value, dict) or value.get("dtype") != "float64":
+        return None
+    shape, data = value.get("shape"), value.get("data")
+    if not (isinstance(shape, list) and len(shape) == 2 and isinstance(data, bytes)):
+        return None
+    rows, cols = shape
+    if len(data) != 8 * rows * cols:
+        return None
+    flat = struct.unpack(f"<{rows * cols}d", data)
+    return [list(flat[r * cols : (r + 1) * cols]) for r in range(rows)]
+
+
 def vector(value: Any) -> list[float] | None:
     """The floats of a wire array map of one dimension (None if it is not one)."""
     if not isinstance(value, dict) or value.get("dtype") != "float64":
@@ -69,6 +86,16 @@ def vector(value: Any) -> list[float] | None:
     if len(data) != 8 * shape[0]:
         return None
     return list(struct.unpack(f"<{shape[0]}d", data))
+
+
+def play(cmd: dict[str, Any], sim_time: float, hold: list[float]) -> list[float]:
+    """What a fresh command applies at ``sim_time``: its plan's row of that time (row 0
+    before the plan's start), ``hold`` past its last row; ``ctrl`` without a plan."""
+    plan = cmd["plan"]
+    if plan is None:
+        return cmd["ctrl"]
+    k = max(math.floor((sim_time - cmd["start"]) / cmd["step"] + 1e-9), 0)
+    return plan[k] if k < len(plan) else hold
 
 
 class World:
@@ -142,7 +169,8 @@ class Bridge:
         self.lock = threading.Lock()
         self.episode = 0
         self.seq = 0
-        self.cmd: dict[str, Any] | None = None  # {"ctrl", "for_sim_time", "received"}
+        # {"ctrl", "for_sim_time", "received", "plan" (rows or None), "start", "step"}
+        self.cmd: dict[str, Any] | None = None
         self.applied: dict[str, Any] | None = None
         self.latency: float | None = None
         self.paced_at = (0, -1)  # (episode, control period) of the last paced State
@@ -172,6 +200,13 @@ class Bridge:
             )
             for_time = float(msg["for_sim_time"])
             episode = msg["episode"]
+            plan = None
+            if msg.get("plan") is not None:
+                plan = matrix(msg["plan"])
+                start, step = float(msg["plan_start"]), float(msg["plan_step"])
+                ok = ok and plan is not None and step > 0 and len(plan) > 0
+                ok = ok and all(len(r) == len(ctrl or ()) for r in plan or ())
+                ok = ok and all(abs(v) < float("inf") for r in plan or () for v in r)
         except Exception:
             ok = False
         if not ok:
@@ -186,7 +221,10 @@ class Bridge:
                 return
             if held is not None and for_time <= held["for_sim_time"] + 1e-6:
                 return  # not newer than the one held
-            self.cmd = {"ctrl": ctrl, "for_sim_time": for_time, "received": time.monotonic()}
+            self.cmd = {"ctrl": ctrl, "for_sim_time": for_time, "received": time.monotonic(),
+                        "plan": plan}  # fmt: skip
+            if plan is not None:
+                self.cmd.update(start=start, step=step)
             self.counts["commands"] += 1
 
     def on_reset(self, query: zenoh.Query) -> None:
@@ -259,7 +297,7 @@ class Bridge:
                 if cmd is not self.applied:
                     self.applied = cmd
                     self.latency = max(w.data.time - cmd["for_sim_time"], 0.0)
-                ctrl = cmd["ctrl"]
+                ctrl = play(cmd, w.data.time, list(w.hold))
             else:
                 ctrl = w.hold
             w.step(ctrl, period)

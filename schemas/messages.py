@@ -25,7 +25,7 @@ from pydantic import (
 )
 
 from .keys import NAME_PATTERN
-from .ndarray import ArraySpec, F64Vector, arrays_equal
+from .ndarray import ArraySpec, F64Matrix, F64Vector, arrays_equal
 from .version import SCHEMA_VERSION
 
 __all__ = [
@@ -161,20 +161,58 @@ class State(Message):
     command_latency: float | None = Field(default=None, ge=0.0)
 
 
+#: The most rows a Command's plan may have.
+MAX_PLAN_ROWS = 1000
+
+
 class Command(Message):
     """Control command from the controller to the bridge.
 
     Attributes:
         robot: robot namespace.
         episode: episode the command was computed in (the bridge drops others).
-        ctrl: actuator command ``(nu,)`` (e.g. m/s for velocity actuators).
+        ctrl: actuator command ``(nu,)`` (e.g. m/s for velocity actuators): what a bridge
+            that plays one command holds until the next.
         for_sim_time: sim time of the state the command was computed from, s.
+        plan: the control sequence the controller evaluated, ``(H, nu)``: row ``k`` is
+            for the sim time ``plan_start + k * plan_step``, so that a bridge plays the
+            row of its own tick, and past the last row holds the robot; None: ``ctrl``
+            alone (a zero or hold command). Sent with ``plan_start`` (s, at or after
+            ``for_sim_time``) and ``plan_step`` (s, > 0).
     """
 
     robot: Name
     episode: int = Field(ge=0)
     ctrl: F64Vector
     for_sim_time: float = Field(ge=0.0)
+    plan: F64Matrix | None = None
+    plan_start: float | None = Field(default=None, ge=0.0)
+    plan_step: float | None = Field(default=None, gt=0.0)
+
+    @model_validator(mode="after")
+    def _check_plan(self) -> Command:
+        given = (self.plan is not None, self.plan_start is not None, self.plan_step is not None)
+        if any(given) and not all(given):
+            raise ValueError("plan, plan_start and plan_step come together")
+        if self.plan is not None:
+            rows, nu = self.plan.shape
+            if nu != self.ctrl.shape[0] or not 1 <= rows <= MAX_PLAN_ROWS:
+                raise ValueError(
+                    f"plan must be (H, nu) with 1 <= H <= {MAX_PLAN_ROWS} and nu = "
+                    f"{self.ctrl.shape[0]} (ctrl's), got {self.plan.shape}"
+                )
+            assert self.plan_start is not None
+            if self.plan_start < self.for_sim_time - 1e-9:
+                raise ValueError("plan_start must not be before for_sim_time")
+        return self
+
+    def plan_row(self, sim_time: float) -> int | None:
+        """The plan's row for ``sim_time`` (s; row 0 before ``plan_start``), None past its
+        last row or without a plan."""
+        if self.plan is None or self.plan_start is None or self.plan_step is None:
+            return None
+        k = max(int(np.floor((sim_time - self.plan_start) / self.plan_step + 1e-9)), 0)
+        return k if k < self.plan.shape[0] else None
 
 
 class Observation(Message):

@@ -64,6 +64,7 @@ class Apply(enum.Enum):
     HOLD = "hold"  # realtime: hold the robot still (zero velocity, suction off) until the next
     REPUBLISH = "republish"  # lock-step, no command in time: the same State again, no step
     HOLD_STEP = "hold-step"  # lock-step, no command in time: hold the robot and step one period
+    PLAN_STEP = "plan-step"  # lock-step, no command in time: step one period on the last plan
     NEW_EPISODE = "new-episode"  # lock-step: a reset ended the wait: the new episode's first State
 
 
@@ -74,26 +75,32 @@ class Hold(enum.Enum):
     STALE = "stale"  # realtime: the newest command came more than command_timeout s ago
     NO_CONTROLLER = "no-controller"  # the last controller's liveliness token went
     LATE = "late"  # lock-step: no command for the State within lockstep_wait s
+    PLAN_END = "plan-end"  # realtime: the sim time is past the newest command's plan
     ESTOP = "estop"  # the emergency stop, until cleared
     GUARD = "guard"  # the guard tripped, until cleared or a reset
 
 
 @dataclass(frozen=True)
 class Tick:
-    """What the robot does from the tick's sim time: ``apply``, with ``command`` (DRIVE;
-    its ``ctrl`` clamped to the limits) or because of ``held`` (every other but
-    NEW_EPISODE)."""
+    """What the robot does from the tick's sim time: ``apply``, with ``command`` (DRIVE,
+    PLAN_STEP; clamped to the limits) and ``row``, the row of its plan for the tick (None:
+    its ``ctrl``), or because of ``held`` (every other but NEW_EPISODE)."""
 
     apply: Apply
     command: Command | None = None
     held: Hold | None = None
+    row: int | None = None
 
     @property
     def ctrl(self) -> Array:
-        """The command values to apply, (nu,) in the robot's actuator units (DRIVE only)."""
-        if self.command is None:
+        """The command values to apply, (nu,) in the robot's actuator units: the plan's
+        row for the tick, or the command's ``ctrl`` (DRIVE and PLAN_STEP only)."""
+        cmd = self.command
+        if cmd is None:
             raise ValueError(f"a {self.apply.value} tick has no command")
-        return self.command.ctrl
+        if self.row is None or cmd.plan is None:
+            return cmd.ctrl
+        return cmd.plan[self.row]
 
 
 @dataclass(frozen=True)
@@ -122,7 +129,7 @@ class BridgeSettings:
     command_timeout: float = 0.2  # s of wall time
     control_period: float = 0.04  # s of sim time
     lockstep_wait: float = 2.0  # s of wall time
-    lockstep_on_timeout: Literal["republish", "hold-step"] = "republish"
+    lockstep_on_timeout: Literal["republish", "hold-step", "play-plan"] = "republish"
     limits: tuple[Array, Array] | None = None
     guard: GuardConfig | None = None
     state_size: tuple[int, int] | None = None
@@ -175,9 +182,10 @@ class BridgeLogic:
         holding: the robot is held (set at every realtime tick, by a lock-step step,
             a reset, the emergency stop and the guard); driving: the last tick drove it;
         steps: lock-step steps taken on a command; timeout_steps: ``hold-step``
-            steps; republished: lock-step re-sends of a State; held_ticks: realtime
-            ticks spent holding; clamped: commands clamped to the limits; dropped:
-            commands dropped while the emergency stop or the guard held the robot;
+            steps; plan_steps: ``play-plan`` steps on a plan's later rows;
+            republished: lock-step re-sends of a State; held_ticks: realtime ticks
+            spent holding; clamped: commands clamped to the limits; dropped: commands
+            dropped while the emergency stop or the guard held the robot;
         estopped, estop_reason: the emergency stop and why; guard_reason: why the
             guard holds the robot ("" when it does not); guard_trips: times it tripped;
         command_latency: realtime: s of sim time from the newest applied command's
@@ -205,6 +213,7 @@ class BridgeLogic:
         self._received = 0.0  # clock s at which it came
         self._none = Hold.NONE_YET  # why there is none, when _cmd is None
         self._applied: Command | None = None  # the newest command applied (realtime)
+        self._stepped: Command | None = None  # the last one stepped on (lock-step)
         self._paced_at: tuple[int, int] = (0, -1)  # (episode, control period) last paced
         self._controllers: set[str] = set()  # the live controllers' liveliness keys
         self.command_latency: float | None = None
@@ -216,6 +225,7 @@ class BridgeLogic:
         self.guard_trips = 0
         self.steps = 0
         self.timeout_steps = 0
+        self.plan_steps = 0
         self.republished = 0
         self.held_ticks = 0
         self.clamped = 0
@@ -266,15 +276,23 @@ class BridgeLogic:
             ctrl = self._check_ctrl(cmd.ctrl)
         except FieldError as exc:
             return Refusal("cmd", str(exc))
+        plan = cmd.plan
+        if plan is not None and plan.shape[1:] != ctrl.shape:
+            return Refusal("cmd", f"plan: rows of {plan.shape[1]}, the robot takes {ctrl.shape}")
         if s.limits is not None:
             clamped = np.clip(ctrl, *s.limits)
-            if not np.array_equal(clamped, ctrl):
+            plan_clamped = None if plan is None else np.clip(plan, *s.limits)
+            if not np.array_equal(clamped, ctrl) or (
+                plan is not None
+                and plan_clamped is not None
+                and not np.array_equal(plan_clamped, plan)
+            ):
                 with self._lock:
                     self.clamped += 1
                     n = self.clamped
                 if self._log_limit.due("clamped", n) is not None:
                     self.log.warning("clamped a command to the limits (%d so far)", n)
-                cmd = cmd.model_copy(update={"ctrl": clamped})
+                cmd = cmd.model_copy(update={"ctrl": clamped, "plan": plan_clamped})
         with self._lock:
             if self.estopped or self.guard_reason:
                 self.dropped += 1
@@ -352,6 +370,7 @@ class BridgeLogic:
             self._clear(Hold.NONE_YET)
             guard, self.guard_reason = self.guard_reason, ""
             self._applied = None
+            self._stepped = None
             self.command_latency = None
             self.holding = True
         return guard
@@ -403,21 +422,26 @@ class BridgeLogic:
         """Realtime: what the robot does from sim time ``sim_time`` (s; the world's now)
         until the next tick, at ``now`` (the clock's s): DRIVE with the newest command
         while it is fresh (received at most ``command_timeout`` s ago) and neither the
-        emergency stop nor the guard holds the robot, else HOLD and why."""
+        emergency stop nor the guard holds the robot, else HOLD and why. A command with a
+        plan drives with the plan's row for ``sim_time``, and holds past its last row."""
         timeout = self.settings.command_timeout
         with self._lock:
             cmd = self._cmd
             stopped = self._stopped()
             was_holding = self.holding
-            if cmd is not None and now - self._received <= timeout and stopped is None:
+            fresh = cmd is not None and now - self._received <= timeout and stopped is None
+            row = None if cmd is None else cmd.plan_row(sim_time)
+            if fresh and cmd is not None and (cmd.plan is None or row is not None):
                 if cmd is not self._applied:
                     self._applied = cmd
                     self.command_latency = max(sim_time - cmd.for_sim_time, 0.0)
                 self.holding = False
                 self.driving = True
-                tick = Tick(Apply.DRIVE, cmd)
+                tick = Tick(Apply.DRIVE, cmd, row=row)
             else:
-                held = stopped or (self._none if cmd is None else Hold.STALE)
+                held = stopped or (
+                    self._none if cmd is None else Hold.STALE if not fresh else Hold.PLAN_END
+                )
                 self.holding = True
                 self.driving = False
                 self.held_ticks += 1
@@ -461,7 +485,9 @@ class BridgeLogic:
         """Lock-step: what the robot does after the wait for the command of (``episode``,
         ``sim_time``) gave ``cmd``: NEW_EPISODE after a reset; DRIVE with ``cmd`` for
         one control period unless the emergency stop or the guard holds the robot; else
-        REPUBLISH the State, or with ``lockstep_on_timeout = "hold-step"`` HOLD_STEP."""
+        REPUBLISH the State, or with ``lockstep_on_timeout = "hold-step"`` HOLD_STEP, or with
+        ``"play-plan"`` PLAN_STEP on the plan of the command stepped on last while it has a
+        row for ``sim_time`` (HOLD_STEP past its end)."""
         s = self.settings
         with self._lock:
             if self._episode != episode:
@@ -471,9 +497,17 @@ class BridgeLogic:
                 self.holding = False
                 self.driving = True
                 self.steps += 1
-                return Tick(Apply.DRIVE, cmd)
+                self._stepped = cmd
+                return Tick(Apply.DRIVE, cmd, row=cmd.plan_row(sim_time))
             held = stopped or Hold.LATE
-            if s.lockstep_on_timeout == "hold-step":
+            last = self._stepped
+            row = None if last is None else last.plan_row(sim_time)
+            if s.lockstep_on_timeout == "play-plan" and stopped is None and row is not None:
+                self.holding = False
+                self.driving = True
+                self.plan_steps += 1
+                return Tick(Apply.PLAN_STEP, last, row=row)
+            if s.lockstep_on_timeout in ("hold-step", "play-plan"):
                 self.holding = True
                 self.timeout_steps += 1
                 tick = Tick(Apply.HOLD_STEP, held=held)

@@ -38,10 +38,15 @@ Clock modes:
 ``realtime``
     The robot runs paced to wall time: every ``1 / state_rate`` s of wall time
     the bridge applies the newest command, advances the same amount of sim
-    time and publishes a State. A command is fresh for ``command_timeout`` s
-    of wall time after it was *received* (the bridge's monotonic clock, so
-    sender clocks need not agree); when the newest command is older, or none
-    came this episode, the robot is held still (zero velocity, suction off).
+    time and publishes a State. A command that carries a plan (``Command.plan``,
+    the sequence the controller evaluated, row k for ``plan_start + k plan_step``)
+    is played: each tick applies the row of its sim time, so that an iteration
+    that overran its period leaves the robot on the controller's later steps, not
+    on its first one; past the plan's last row the robot is held. A command is
+    fresh for ``command_timeout`` s of wall time after it was *received* (the
+    bridge's monotonic clock, so sender clocks need not agree); when the newest
+    command is older, or none came this episode, the robot is held still (zero
+    velocity, suction off).
     The bridge also follows the controllers' liveliness tokens: when the last
     one goes (its process died), it holds at the next tick instead of after
     the timeout. A command older than the one it holds (by ``for_sim_time``)
@@ -57,7 +62,9 @@ Clock modes:
     4. If none comes within ``lockstep_wait`` s of wall time it republishes
        the same State (new ``seq``, same ``sim_time``) and waits again -- or,
        only with ``lockstep_on_timeout = "hold-step"``, holds the robot and
-       steps one period without a command.
+       steps one period without a command; with ``"play-plan"`` it steps one
+       period on the row of that time of the last command's plan (hold-step past
+       its end).
     A reset ends the wait at once and starts again at 1 with the new episode.
 
 Every State goes on ``state``; the paced stream ``state/paced`` carries the same
@@ -132,8 +139,10 @@ class BridgeConfig(BaseModel):
         control_period: sim time per command in lockstep, and the period of the paced
             stream (``state/paced``), s.
         lockstep_wait: lockstep: wall time waited for a command before acting, s.
-        lockstep_on_timeout: lockstep: ``republish`` the State (default) or
-            ``hold-step`` (hold and step one period without a command).
+        lockstep_on_timeout: lockstep: ``republish`` the State (default),
+            ``hold-step`` (hold and step one period without a command) or ``play-plan``
+            (step one period on the next row of the last command's plan, hold-step
+            past its end).
         autostart: reset made at start, else the bridge waits for a reset query.
     """
 
@@ -164,10 +173,10 @@ class BridgeConfig(BaseModel):
         le=600.0,
         description="lockstep: wall time to wait for a command before --lockstep-on-timeout, s",
     )
-    lockstep_on_timeout: Literal["republish", "hold-step"] = Field(
+    lockstep_on_timeout: Literal["republish", "hold-step", "play-plan"] = Field(
         default="republish",
-        description="lockstep without a command: republish the same State or hold the robot "
-        "and step one period",
+        description="lockstep without a command: republish the same State, hold the robot "
+        "and step one period, or step one period on the next row of the last command's plan",
     )
     ctrl_min: list[float] | None = Field(
         default=None, description="lower command limits, one per channel (default: the robot's)"
@@ -512,6 +521,9 @@ class BridgeNode(Service):
                     self.bridge.apply_command(tick.ctrl)
                     self.bridge.advance(period)
                     logic.used(tick)
+                elif tick.apply is Apply.PLAN_STEP:
+                    self.bridge.apply_command(tick.ctrl)
+                    self.bridge.advance(period)
                 elif tick.apply is Apply.HOLD_STEP:
                     self.bridge.hold()
                     self.bridge.advance(period)

@@ -43,6 +43,7 @@ __all__ = [
     "ControlSettings",
     "PlanRefusedError",
     "Refusal",
+    "Reply",
     "Snapshot",
     "scenario_spec",
 ]
@@ -74,6 +75,20 @@ class Answer(enum.Enum):
     ZERO = "zero"  # no plan of its episode yet, idle_command "zero": a zero command
     HOLD = "hold"  # an idle plan (idle_success, idle_fail): the scenario's hold command
     ITERATE = "iterate"  # a plan with actions: one M3P2I iteration and its command
+
+
+@dataclass(frozen=True)
+class Reply:
+    """What the controller sends for a State: ``ctrl`` (nu,) to apply now and, after an
+    iteration, the blended sequence it evaluated, ``plan`` (H, nu), row k for the sim time
+    ``plan_start + k plan_step`` (s; row 0 is ``ctrl``, ``plan_start`` the State's sim
+    time or, predicting the latency, that much later), so that a bridge plays its later
+    rows when no newer command has come; None for a zero or hold command."""
+
+    ctrl: Array
+    plan: Array | None = None
+    plan_start: float = 0.0
+    plan_step: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -136,7 +151,7 @@ class ControlLogic:
         scenario: Scenario,
         settings: ControlSettings,
         new_pool: Callable[[Scenario], WorkerPool],
-        send: Callable[[State, Array], None],
+        send: Callable[[State, Reply], None],
         refuse: Callable[[Refusal], None],
         log: logging.Logger | logging.LoggerAdapter[Any] = _log,
         clock: Callable[[], float] = time.monotonic,
@@ -177,7 +192,8 @@ class ControlLogic:
         self._plans = StreamOrder()  # and stale Plans of the episode
         # the control thread's own
         self._episode: int | None = None  # the episode the controller's means are of
-        self._answered: tuple[int, float, Array] | None = None  # (episode, sim time, ctrl)
+        self._answered: tuple[int, float, Reply] | None = None  # (episode, sim time, sent)
+        self._planned_from: float | None = None  # sim s the means' row 0 is for
         self._bound_keys: tuple[str, ...] = ()
         self._bound: BoundSkills | None = None
         self._sampled: list[PlanAlternative] = []
@@ -354,9 +370,10 @@ class ControlLogic:
                 )  # fmt: skip
             return Answer.WAIT
 
-    def _reply(self, state: State, ctrl: Array) -> None:
-        self._answered = (state.episode, state.sim_time, ctrl)
-        self._send(state, ctrl)
+    def _reply(self, state: State, reply: Reply | Array) -> None:
+        sent = reply if isinstance(reply, Reply) else Reply(np.asarray(reply, dtype=np.float64))
+        self._answered = (state.episode, state.sim_time, sent)
+        self._send(state, sent)
 
     def _await_plan(self, state: State, stop: threading.Event | None) -> None:
         """``plan_sync``: wait for a plan made at ``state``'s sim time (or a later episode)."""
@@ -458,6 +475,7 @@ class ControlLogic:
                 self.resets += 1
             self.controller.reset()
             self._last_ctrl = None
+            self._planned_from = None
             self._episode = state.episode
         plan = self._plan_for(state)
         if plan is None:
@@ -494,14 +512,21 @@ class ControlLogic:
             m, d = self._predict_model
             state0 = advance_state(m, d, state0, self._last_ctrl, ahead)
             env = env.ahead(ahead)
+        start = state.sim_time + ahead
+        if self._planned_from is not None:  # the warm start moves by the periods that passed
+            self.controller.advance(max(start - self._planned_from, 0.0) / self.control_period)
         self.pool.bind(state0, env, bound.costs, specs, self.spec)
         capture = Capture(self.pool)  # keeps the samples and costs (no copy) for detail queries
         result = self.controller.step(bound.alternatives, capture)
+        self._planned_from = start
         command = result.command
-        if not np.all(np.isfinite(command)):
+        if np.all(np.isfinite(command)):
+            reply = Reply(command, result.plan, start, self.control_period)
+        else:
             self.log.error("non-finite command %s replaced by zeros", command)
             command = np.zeros(self.ccfg.nu)
-        self._reply(state, command)
+            reply = Reply(command)
+        self._reply(state, reply)
         self._last_ctrl = command
         if self.predict:
             latency = state.command_latency
@@ -552,10 +577,7 @@ class ControlLogic:
         self.control_period = float(new.cfg.control_period)
         self.controller = M3P2I(self.ccfg, seed=self.settings.seed)
         if old.T == self.controller.T and old.nu == self.controller.nu:
-            self.controller.u = old.u.copy()
-            self.controller.means = dict(old.means)
-            self.controller.betas = dict(old.betas)
-            self.controller.beta_blend = old.beta_blend
+            self.controller.warm_from(old)
         self.spec = scenario_spec(new)
         self.close()
         self._pool = self._new_pool(new)

@@ -18,7 +18,6 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ...core.scenario import FieldError, Scenario
-from ...core.types import Array
 from ...schemas.messages import (
     Command,
     ConfigReply,
@@ -31,7 +30,7 @@ from ...schemas.messages import (
 )
 from ..runtime.bus import Bus, Publisher
 from ..runtime.service import Service
-from .control import ControlLogic, ControlSettings, Refusal, scenario_spec
+from .control import ControlLogic, ControlSettings, Refusal, Reply, scenario_spec
 from .inspect import BestTrajectories
 from .pool import WIRE_INF, PoolConfig, WorkerPool
 
@@ -264,15 +263,18 @@ class ControllerNode(Service):
                 continue
             logic.answer(state, self.stop_event)
 
-    def _publish(self, state: State, ctrl: Array) -> None:
+    def _publish(self, state: State, reply: Reply) -> None:
         assert self._cmd is not None
         cmd = Command(
             seq=self._cmd.next_seq(),
             sim_time=state.sim_time,
             robot=self.keys.robot,
             episode=state.episode,
-            ctrl=ctrl,
+            ctrl=reply.ctrl,
             for_sim_time=state.sim_time,
+            plan=reply.plan,
+            plan_start=reply.plan_start if reply.plan is not None else None,
+            plan_step=reply.plan_step if reply.plan is not None else None,
         )
         self._sent.append((cmd.seq, cmd.wall_time))
         self._cmd.put(cmd)

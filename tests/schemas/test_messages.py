@@ -57,6 +57,16 @@ def sample_messages() -> list[Message]:
             extras={"dyn_obstacle_pos": np.array([1.0, 2.0, 0.05]), "m": np.eye(3)},
         ),
         Command(**header, robot="r1", episode=3, ctrl=np.array([0.5, -3.0]), for_sim_time=1.2),
+        Command(
+            **header,
+            robot="r1",
+            episode=3,
+            ctrl=np.array([0.5, -3.0]),
+            for_sim_time=1.2,
+            plan=np.array([[0.5, -3.0], [0.4, -2.0]]),
+            plan_start=1.25,
+            plan_step=0.04,
+        ),
         Observation(**header, robot="r1", episode=3, values={"goal": 0, "reach": 1}),
         Observation(
             **header, robot="r1", episode=3, values={"goal": 1}, extras={"goal": [-3.75, 3.75]}
@@ -404,3 +414,23 @@ def test_encode_matches_the_serializer(msg: Message) -> None:
     copied = msg.model_copy(update={"seq": 99, "wall_time": 2.0e9})
     assert encode(copied) == _dump_encode(copied)
     assert decode(encode(copied), type(msg)).seq == 99
+
+
+def test_a_commands_plan_comes_whole_with_its_times_and_gives_the_row_of_a_time() -> None:
+    plan = np.array([[0.5, -3.0], [0.4, -2.0], [0.3, -1.0]])
+    cmd = Command(robot="r", episode=1, ctrl=plan[0], for_sim_time=1.0, plan=plan,
+                  plan_start=1.02, plan_step=0.04)  # fmt: skip
+    rows = [cmd.plan_row(t) for t in (0.99, 1.0, 1.059, 1.06, 1.1, 1.139, 1.14)]
+    assert rows == [0, 0, 0, 1, 2, 2, None]
+    assert Command(robot="r", episode=1, ctrl=[0.0], for_sim_time=0.0).plan_row(0.0) is None
+    for bad, match in [
+        ({"plan_start": None}, "come together"),
+        ({"plan": np.ones((3, 3))}, "nu = 2"),
+        ({"plan": np.ones((0, 2))}, "1 <= H"),
+        ({"plan_start": 0.5}, "before for_sim_time"),
+        ({"plan_step": 0.0}, "greater than 0"),
+        ({"plan": np.full((3, 2), np.nan)}, "NaN or inf"),
+    ]:
+        fields = dict(cmd) | bad
+        with pytest.raises(ValidationError, match=match):
+            Command(**fields)

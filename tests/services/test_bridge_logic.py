@@ -257,3 +257,70 @@ def test_limits_and_guard_come_from_the_config_else_the_robot() -> None:
     guard = guard_limits(robot, None)
     assert guard is not None and guard.workspace is not None and guard.workspace.max[0] == 2.0
     assert guard_limits(FakeRobot(), None) is None
+
+
+PLAN = np.array([[0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [2.0, -0.3, 0.0], [0.4, 0.0, 1.0]])
+
+
+def _plan_command(rig: Rig, for_time: float = 0.0, plan: np.ndarray = PLAN) -> Refusal | None:
+    return rig.offer(for_time, ctrl=plan[0], plan=plan, plan_start=for_time, plan_step=0.04)
+
+
+def test_realtime_plays_the_plans_row_of_each_tick_and_holds_past_its_end(rig: Rig) -> None:
+    rig.start()
+    assert _plan_command(rig) is None
+    assert rig.logic.clamped == 1, "a plan's row beyond the limits clamps the command"
+    rows = []
+    for sim_time in (0.0, 0.01, 0.04, 0.079, 0.08, 0.12, 0.159):
+        assert rig.logic.reading(*INSIDE, sim_time) is None
+        tick = rig.tick()
+        assert tick.apply is Apply.DRIVE, sim_time
+        rows.append(tick.ctrl.tolist())
+    assert rows == [[0.1, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.2, 0, 0], [1.0, -0.3, 0],
+                    [0.4, 0, 1.0], [0.4, 0, 1.0]]  # fmt: skip
+    assert rig.logic.command_latency == 0.0, "the first tick applied it at its own time"
+    assert rig.logic.reading(*INSIDE, 0.16) is None
+    assert rig.tick() == Tick(Apply.HOLD, held=Hold.PLAN_END)
+    assert rig.logic.held_by == "watchdog"
+    wrong = rig.offer(0.16, ctrl=PLAN[0], plan=PLAN[:, :2], plan_start=0.16, plan_step=0.04)
+    assert wrong is not None and wrong.reason.startswith("plan:"), wrong
+    assert _plan_command(rig, 0.16) is None, "a newer plan replaces the older at once"
+    assert rig.tick().ctrl.tolist() == [0.1, 0, 0]
+
+
+def test_a_stale_plan_holds_as_a_stale_command_does(rig: Rig) -> None:
+    rig.start()
+    assert _plan_command(rig) is None
+    rig.now += rig.logic.settings.command_timeout + 0.01
+    assert rig.logic.reading(*INSIDE, 0.05) is None
+    assert rig.tick() == Tick(Apply.HOLD, held=Hold.STALE)
+
+
+def test_lockstep_play_plan_steps_on_the_plans_later_rows_when_no_command_comes() -> None:
+    rig = Rig(clock="lockstep", lockstep_on_timeout="play-plan", lockstep_wait=0.5)
+    logic = rig.logic
+    rig.start()
+    assert logic.lockstep_step(1, 0.0, None) == Tick(Apply.HOLD_STEP, held=Hold.LATE), (
+        "no plan yet: hold and step"
+    )
+    assert _plan_command(rig) is None
+    cmd = logic.await_command(1, 0.0)
+    assert cmd is not None
+    tick = logic.lockstep_step(1, 0.0, cmd)
+    assert tick.apply is Apply.DRIVE and tick.ctrl.tolist() == [0.1, 0, 0]
+    logic.used(tick)
+    played = []
+    for k in range(1, 5):
+        assert logic.reading(*INSIDE, 0.04 * k) is None
+        tick = logic.lockstep_step(1, 0.04 * k, None)
+        played.append((tick.apply, None if tick.command is None else tick.ctrl.tolist()))
+    assert played == [
+        (Apply.PLAN_STEP, [0.2, 0, 0]),
+        (Apply.PLAN_STEP, [1.0, -0.3, 0]),
+        (Apply.PLAN_STEP, [0.4, 0, 1.0]),
+        (Apply.HOLD_STEP, None),
+    ]
+    assert logic.plan_steps == 3 and logic.timeout_steps == 2
+    logic.reset(2)
+    assert logic.reading(*INSIDE, 0.0) is None
+    assert logic.lockstep_step(2, 0.04, None).apply is Apply.HOLD_STEP, "a reset forgets it"

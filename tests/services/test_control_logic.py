@@ -9,7 +9,13 @@ import pytest
 from m3p2i_aip.core.scenario import state_message
 from m3p2i_aip.scenarios.registry import get_scenario
 from m3p2i_aip.schemas import Plan, PlanAlternative, ResetRequest, State
-from m3p2i_aip.services.m3p2i.control import Answer, ControlLogic, ControlSettings, Refusal
+from m3p2i_aip.services.m3p2i.control import (
+    Answer,
+    ControlLogic,
+    ControlSettings,
+    Refusal,
+    Reply,
+)
 from m3p2i_aip.services.m3p2i.pool import PoolConfig, WorkerPool
 
 ROBOT = "r1"
@@ -22,17 +28,22 @@ class Rig:
             ResetRequest(scenario="push-pull", case="middle-corner")
         )
         self.sent: list[tuple[State, np.ndarray]] = []
+        self.replies: list[Reply] = []
         self.refused: list[Refusal] = []
         self.now = 100.0
         self.logic = ControlLogic(
             self.scenario,
             ControlSettings(robot=ROBOT, **settings),  # type: ignore[arg-type]
             self.pool,
-            lambda s, c: self.sent.append((s, c)),
+            self.send,
             self.refused.append,
             clock=lambda: self.now,
         )
         self.logic.open()
+
+    def send(self, state: State, reply: Reply) -> None:
+        self.sent.append((state, reply.ctrl))
+        self.replies.append(reply)
 
     @staticmethod
     def pool(scenario) -> WorkerPool:
@@ -161,3 +172,25 @@ def test_the_pacing_sets_the_next_iteration_one_period_on(rig: Rig) -> None:
     rig.logic.offer_plan(plan())
     rig.step(rig.state())
     assert rig.logic.next_due == pytest.approx(rig.now + rig.logic.control_period)
+
+
+def test_an_iteration_sends_its_plan_and_the_next_moves_the_means_by_the_periods_passed() -> None:
+    rig = Rig(pace="lockstep")
+    try:
+        assert rig.logic.offer_plan(plan())[0] is None
+        steps: list[float] = []
+        advance = rig.logic.controller.advance
+        rig.logic.controller.advance = lambda s: (steps.append(s), advance(s))[1]  # type: ignore[method-assign]
+        assert rig.step(rig.state(seq=1)) is Answer.ITERATE
+        first = rig.replies[-1]
+        c = rig.scenario.cfg.controller
+        assert first.plan is not None and first.plan.shape == (c.horizon, c.nu)
+        assert np.array_equal(first.plan[0], first.ctrl)
+        assert first.plan_start == pytest.approx(0.04) and first.plan_step == 0.04
+        assert rig.step(rig.state(seq=1)) is Answer.REPEAT
+        assert rig.replies[-1] is first, "a re-sent State gets the same plan again"
+        assert rig.step(rig.state(seq=4)) is Answer.ITERATE  # three periods later
+        assert steps == [pytest.approx(3.0)]
+        assert rig.replies[-1].plan_start == pytest.approx(0.16)
+    finally:
+        rig.logic.close()
