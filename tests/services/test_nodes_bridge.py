@@ -285,3 +285,31 @@ def test_the_bridge_holds_at_once_when_its_controller_goes(rig) -> None:
     token.close()  # the controller's process died: far sooner than the 5 s watchdog
     assert wait_for(lambda: node.holding, timeout=1.0)
     assert wait_for(lambda: abs(states[-1].qvel[0]) < 0.02, timeout=1.0)
+
+
+def test_lockstep_with_a_controller_skipping_iterations_plays_the_plans_later_steps(rig) -> None:
+    """A controller that answers one State in three (its plan kept for three periods):
+    with ``play-plan`` the robot steps on the plan's rows 0, 1, 2, not on row 0 three
+    times."""
+    # the test answers its two States well within the wait (1 s); each skipped one costs it
+    node, test, states = rig(BridgeConfig(clock="lockstep", lockstep_wait=1.0,
+                                          lockstep_on_timeout="play-plan"))  # fmt: skip
+    applied: list[list[float]] = []
+    apply = node.bridge.apply_command
+    node.bridge.apply_command = lambda c: (applied.append(list(c)), apply(c))[1]
+    nu = PP.cfg.controller.nu
+    assert test.get_one(KEYS.bridge_reset, RESET, ResetReply).ok
+    assert wait_for(lambda: bool(states))
+    for start in (0.0, 0.12):
+        assert wait_for(lambda t=start: states[-1].sim_time >= t - 1e-9, timeout=5.0)
+        state = states[-1]
+        plan = np.zeros((6, nu))
+        plan[:, 0] = 0.1 * np.arange(1, 7) + start
+        cmd = command(state, list(plan[0])).model_copy(
+            update={"plan": plan, "plan_start": state.sim_time, "plan_step": 0.04}
+        )
+        test.publish(KEYS.cmd, cmd)
+    assert wait_for(lambda: len(applied) >= 6, timeout=10.0)
+    firsts = [round(a[0], 6) for a in applied[:6]]
+    assert firsts == [0.1, 0.2, 0.3, 0.22, 0.32, 0.42], firsts
+    assert node.logic.plan_steps >= 4 and node.logic.steps == 2
