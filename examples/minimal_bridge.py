@@ -17,7 +17,8 @@ fields; a numpy array is the map ``{"dtype": "float64", "shape": [n], "data":
 - applies the newest ``Command`` from ``m3p2i/<robot>/cmd`` (episode and robot
   checked; held when the newest is older than ``--command-timeout`` s), playing its
   ``plan`` when it has one: at each tick the row for the sim time (row k from
-  ``plan_start + k * plan_step``), held past the last row;
+  ``k * plan_step`` after the plan's start: ``plan_start``, or the tick that first
+  applied the command when that was later), held past the last row;
 - answers ``m3p2i/<robot>/bridge/reset`` (``ResetRequest -> ResetReply``: the
   file's own case and seed only) and ``m3p2i/<robot>/bridge/estop``
   (``Estop -> Ack``);
@@ -94,7 +95,7 @@ def play(cmd: dict[str, Any], sim_time: float, hold: list[float]) -> list[float]
     plan = cmd["plan"]
     if plan is None:
         return cmd["ctrl"]
-    k = max(math.floor((sim_time - cmd["start"]) / cmd["step"] + 1e-9), 0)
+    k = max(math.floor((sim_time - cmd["anchor"]) / cmd["step"] + 1e-9), 0)
     return plan[k] if k < len(plan) else hold
 
 
@@ -297,6 +298,7 @@ class Bridge:
                 if cmd is not self.applied:
                     self.applied = cmd
                     self.latency = max(w.data.time - cmd["for_sim_time"], 0.0)
+                    cmd["anchor"] = max(cmd.get("start", 0.0), w.data.time)
                 ctrl = play(cmd, w.data.time, list(w.hold))
             else:
                 ctrl = w.hold

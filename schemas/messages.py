@@ -174,11 +174,12 @@ class Command(Message):
         ctrl: actuator command ``(nu,)`` (e.g. m/s for velocity actuators): what a bridge
             that plays one command holds until the next.
         for_sim_time: sim time of the state the command was computed from, s.
-        plan: the control sequence the controller evaluated, ``(H, nu)``: row ``k`` is
-            for the sim time ``plan_start + k * plan_step``, so that a bridge plays the
-            row of its own tick, and past the last row holds the robot; None: ``ctrl``
-            alone (a zero or hold command). Sent with ``plan_start`` (s, at or after
-            ``for_sim_time``) and ``plan_step`` (s, > 0).
+        plan: the control sequence the controller evaluated, ``(H, nu)``, row ``k``
+            for ``plan_step`` s from ``plan_start + k * plan_step`` (s, at or after
+            ``for_sim_time``: later when the controller predicted its latency); None:
+            ``ctrl`` alone (a zero or hold command). A bridge plays the row of its own
+            tick, counted from where it first applies the command (``plan_row``), and
+            past the last row holds the robot.
     """
 
     robot: Name
@@ -206,12 +207,22 @@ class Command(Message):
                 raise ValueError("plan_start must not be before for_sim_time")
         return self
 
-    def plan_row(self, sim_time: float) -> int | None:
-        """The plan's row for ``sim_time`` (s; row 0 before ``plan_start``), None past its
-        last row or without a plan."""
+    def plan_start_at(self, applied: float) -> float:
+        """Where a bridge that first applies this command at sim time ``applied`` (s) starts
+        its plan: at ``plan_start``, or where it is applied when it comes later. A late
+        command's first row is still the one the controller chose to apply first, and
+        its later rows were evaluated after it (played from ``plan_start``, the robot
+        would skip them in a latency the controller did not predict)."""
+        start = self.for_sim_time if self.plan_start is None else self.plan_start
+        return max(start, applied)
+
+    def plan_row(self, sim_time: float, start: float | None = None) -> int | None:
+        """The plan's row for ``sim_time`` (s) of a plan started at ``start`` (s; default
+        ``plan_start``; row 0 before it), None past its last row or without a plan."""
         if self.plan is None or self.plan_start is None or self.plan_step is None:
             return None
-        k = max(int(np.floor((sim_time - self.plan_start) / self.plan_step + 1e-9)), 0)
+        origin = self.plan_start if start is None else start
+        k = max(int(np.floor((sim_time - origin) / self.plan_step + 1e-9)), 0)
         return k if k < self.plan.shape[0] else None
 
 

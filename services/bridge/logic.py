@@ -213,6 +213,7 @@ class BridgeLogic:
         self._received = 0.0  # clock s at which it came
         self._none = Hold.NONE_YET  # why there is none, when _cmd is None
         self._applied: Command | None = None  # the newest command applied (realtime)
+        self._plan_start = 0.0  # sim s its plan is played from
         self._stepped: Command | None = None  # the last one stepped on (lock-step)
         self._paced_at: tuple[int, int] = (0, -1)  # (episode, control period) last paced
         self._controllers: set[str] = set()  # the live controllers' liveliness keys
@@ -423,18 +424,22 @@ class BridgeLogic:
         until the next tick, at ``now`` (the clock's s): DRIVE with the newest command
         while it is fresh (received at most ``command_timeout`` s ago) and neither the
         emergency stop nor the guard holds the robot, else HOLD and why. A command with a
-        plan drives with the plan's row for ``sim_time``, and holds past its last row."""
+        plan drives with the plan's row for ``sim_time``, counted from the tick that first
+        applied it (``Command.plan_start_at``), and holds past its last row."""
         timeout = self.settings.command_timeout
         with self._lock:
             cmd = self._cmd
             stopped = self._stopped()
             was_holding = self.holding
             fresh = cmd is not None and now - self._received <= timeout and stopped is None
-            row = None if cmd is None else cmd.plan_row(sim_time)
+            if fresh and cmd is not None and cmd is not self._applied:
+                self._applied = cmd
+                self._plan_start = cmd.plan_start_at(sim_time)
+                self.command_latency = max(sim_time - cmd.for_sim_time, 0.0)
+            row = None
+            if cmd is not None and cmd is self._applied:
+                row = cmd.plan_row(sim_time, self._plan_start)
             if fresh and cmd is not None and (cmd.plan is None or row is not None):
-                if cmd is not self._applied:
-                    self._applied = cmd
-                    self.command_latency = max(sim_time - cmd.for_sim_time, 0.0)
                 self.holding = False
                 self.driving = True
                 tick = Tick(Apply.DRIVE, cmd, row=row)
@@ -498,10 +503,11 @@ class BridgeLogic:
                 self.driving = True
                 self.steps += 1
                 self._stepped = cmd
-                return Tick(Apply.DRIVE, cmd, row=cmd.plan_row(sim_time))
+                self._plan_start = cmd.plan_start_at(sim_time)
+                return Tick(Apply.DRIVE, cmd, row=cmd.plan_row(sim_time, self._plan_start))
             held = stopped or Hold.LATE
             last = self._stepped
-            row = None if last is None else last.plan_row(sim_time)
+            row = None if last is None else last.plan_row(sim_time, self._plan_start)
             if s.lockstep_on_timeout == "play-plan" and stopped is None and row is not None:
                 self.holding = False
                 self.driving = True

@@ -324,3 +324,18 @@ def test_lockstep_play_plan_steps_on_the_plans_later_rows_when_no_command_comes(
     logic.reset(2)
     assert logic.reading(*INSIDE, 0.0) is None
     assert logic.lockstep_step(2, 0.04, None).apply is Apply.HOLD_STEP, "a reset forgets it"
+
+
+def test_a_late_plan_starts_where_it_is_first_applied(rig: Rig) -> None:
+    """A command applied 50 ms after its plan's start (a latency the controller did not
+    predict) plays its first row first, not the row of its sim time."""
+    rig.start()
+    assert rig.logic.reading(*INSIDE, 0.05) is None
+    assert _plan_command(rig, 0.0) is None
+    rows = []
+    for sim_time in (0.05, 0.08, 0.09, 0.13, 0.17, 0.21):
+        assert rig.logic.reading(*INSIDE, sim_time) is None
+        tick = rig.tick()
+        rows.append(None if tick.apply is Apply.HOLD else tick.ctrl[0])
+    assert rows == [0.1, 0.1, 0.2, 1.0, 0.4, None]
+    assert rig.logic.command_latency == pytest.approx(0.05)
