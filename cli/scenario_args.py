@@ -29,6 +29,7 @@ from .flags import add_model_flags, flag_of, values_from_flags
 
 __all__ = [
     "ScenarioFlags",
+    "ScenarioValues",
     "add_scenario_flags",
     "configured",
     "known_scenario",
@@ -51,6 +52,32 @@ def scenario_from_argv(argv: Sequence[str], index: int) -> str | None:
     if len(argv) > index and not argv[index].startswith("-"):
         return argv[index]
     return None
+
+
+@dataclass(frozen=True)
+class ScenarioValues:
+    """What a scenario's flags said: the scenario configured with the observer thresholds,
+    the episode options (checked by the scenario's model) and the thresholds by field."""
+
+    scenario: Scenario
+    episode: Mapping[str, JsonValue]
+    observer: Mapping[str, object]
+
+    def observer_argv(self) -> tuple[str, ...]:
+        """The threshold flags again, for an observer process (``--delta 0.1``, ``--no-x``)."""
+        out: list[str] = []
+        for name, value in self.observer.items():
+            flag = flag_of(name)
+            if isinstance(value, bool):
+                out.append(flag if value else "--no-" + flag[2:])
+            else:
+                out += [flag, str(value)]
+        return tuple(out)
+
+
+def _overrides(observer: Mapping[str, object]) -> dict[str, object]:
+    """``{"observer": {...}}`` of the thresholds (or {})."""
+    return {"observer": dict(observer)} if observer else {}
 
 
 @dataclass
@@ -84,8 +111,14 @@ class ScenarioFlags:
 
     def observer_overrides(self, ns: argparse.Namespace) -> dict[str, object]:
         """``{"observer": {...}}`` of the thresholds set on the command line (or {})."""
-        values = self.observer_values(ns)
-        return {"observer": values} if values else {}
+        return _overrides(self.observer_values(ns))
+
+    def read(self, ns: argparse.Namespace) -> ScenarioValues:
+        """Every value of the scenario's flags, read once and checked: the thresholds first
+        (through the scenario's config), then the episode options."""
+        observer = self.observer_values(ns)
+        scenario = configured(self.scenario, _overrides(observer), observer_flags=self.observer)
+        return ScenarioValues(scenario, self.episode_options(ns), observer)
 
 
 def add_scenario_flags(
