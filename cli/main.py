@@ -77,7 +77,7 @@ def _parser(argv: Sequence[str]) -> tuple[argparse.ArgumentParser, ScenarioFlags
     from .record import add_record_commands
     from .remote import add_remote_args
     from .run import add_run_args
-    from .stack import add_up_args
+    from .up_options import add_up_args
 
     p = argparse.ArgumentParser(
         prog="m3p2i", description="Active Inference + Multi-Modal MPPI on MuJoCo"
@@ -304,8 +304,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_serve(args.service, args.rest)
         if args.command == "up":
             from .stack import cmd_up
+            from .up_options import up_options
 
-            return cmd_up(args, flags)
+            return cmd_up(up_options(args, flags))
         if args.command in INTROSPECT_COMMANDS:
             return cmd_introspect(args)
         if args.command == "record":

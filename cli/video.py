@@ -22,14 +22,25 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..core.scenario import Scenario
 from ..services.loop import EpisodeResult, StepRecord
 from ..services.runtime import Bus
 from .errors import UsageError
 
-__all__ = ["RunOutputs", "add_video_args", "stack_video", "video_size"]
+if TYPE_CHECKING:
+    from ..services.launcher import StackConfig
+
+__all__ = [
+    "RunOutputs",
+    "VideoOptions",
+    "add_video_args",
+    "add_viewer_arg",
+    "stack_video",
+    "video_size",
+    "viewer_commands",
+]
 
 
 def add_video_args(p: argparse.ArgumentParser, *, plot: bool) -> None:
@@ -129,18 +140,28 @@ class RunOutputs:
             print(f"plot: {self.plot}", flush=True)
 
 
+@dataclass(frozen=True)
+class VideoOptions:
+    """``up --video``: the MP4 to render the stack's episodes into (None: no video) and the
+    frame size (width, height) in pixels."""
+
+    path: Path | None = None
+    size: tuple[int, int] = (640, 480)
+
+
 def _no_video(result: Mapping[str, Any]) -> None:
     return None
 
 
 @contextlib.contextmanager
 def stack_video(
-    bus: Bus, path: Path | None, robot: str, scenario: Scenario, size: tuple[int, int]
+    bus: Bus, video: VideoOptions, robot: str, scenario: Scenario
 ) -> Iterator[Callable[[Mapping[str, Any]], None]]:
     """``up --video``: follow the robot's States and controller states while the block
-    runs, render them into ``path`` when it ends (also on Ctrl-C). The block is given
+    runs, render them into ``video.path`` when it ends (also on Ctrl-C). The block is given
     the function to call with each episode's result (``follow_episode``'s): that
     episode's frames stop at its end, where its result is written."""
+    path, (width, height) = video.path, video.size
     if path is None:
         yield _no_video
         return
@@ -158,10 +179,10 @@ def stack_video(
         frames.close()
         print(f"video: rendering {path} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
-        video = render_episodes(frames, path, width=size[0], height=size[1])
-        if video is not None:
-            print(f"video: {path} ({video.writer.frames} frames at {video.fps:g} fps, "
-                  f"{_kb(path)}, {video.stats.median_ms:.0f} ms a frame, "
+        rendered = render_episodes(frames, path, width=width, height=height)
+        if rendered is not None:
+            print(f"video: {path} ({rendered.writer.frames} frames at {rendered.fps:g} fps, "
+                  f"{_kb(path)}, {rendered.stats.median_ms:.0f} ms a frame, "
                   f"{time.perf_counter() - t0:.1f} s)", flush=True)  # fmt: skip
 
 
@@ -174,32 +195,13 @@ def add_viewer_arg(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def check_up_args(args: argparse.Namespace) -> tuple[int, int]:
-    """``up``'s ``--viewer``, ``--video-size`` and whether it can render, checked (before
-    the stack starts); the frame size."""
-    if args.video is not None:
-        from ..services.render.frames import RenderingUnavailableError, check_rendering
-
-        try:
-            check_rendering()
-        except RenderingUnavailableError as exc:
-            raise UsageError("--video", str(exc)) from None
-    if args.viewer is not None:
-        from ..services.viewer.node import parse_http
-
-        try:
-            parse_http(args.viewer)
-        except ValueError as exc:
-            raise UsageError("--viewer", str(exc)) from None
-    return video_size(args.video_size)
-
-
-def viewer_commands(args: argparse.Namespace, scenario: Scenario) -> list[tuple[str, list[str]]]:
-    """``up --viewer``: the viewer's command line as one more child of the stack (a local
-    peer like the others, at the niceness of the services off the control path)."""
-    if args.viewer is None:
+def viewer_commands(http: str | None, config: StackConfig) -> list[tuple[str, list[str]]]:
+    """``up --viewer HOST:PORT``: the viewer's command line as one more child of the stack
+    ``config`` describes (a local peer like the others, at the niceness of the services off
+    the control path); none without ``http``."""
+    if http is None:
         return []
     from ..services.launcher import OFF_PATH_NICE, child_command
 
-    extra = ["--scenario", scenario.name, "--http", args.viewer, "--nice", str(OFF_PATH_NICE)]
-    return [("viewer", child_command("viewer", args.listen, args.robot, extra))]
+    extra = ["--scenario", config.scenario, "--http", http, "--nice", str(OFF_PATH_NICE)]
+    return [("viewer", child_command("viewer", config.endpoint, config.robot, extra))]
