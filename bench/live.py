@@ -218,6 +218,7 @@ class LiveStack:
         start_timeout: seconds to wait for every service's liveliness token.
         paced_states: the recorder takes the paced State stream (``state/paced``, as the
             observer and a follower do) instead of every State.
+        controller_args: more options of the controller (``--iterate state``).
     """
 
     def __init__(
@@ -232,6 +233,7 @@ class LiveStack:
         robot: str = "robot0",
         start_timeout: float = 90.0,
         paced_states: bool = False,
+        controller_args: tuple[str, ...] = (),
     ) -> None:
         self.scenario = scenario
         self.robot = robot
@@ -266,8 +268,9 @@ class LiveStack:
             self.config = StackConfig(
                 scenario=scenario.name, endpoint=self.endpoint, robot=robot, clock="realtime",
                 seed=seed, workers=workers, threads=threads, hosts=hosts,
-                extra={n: quiet for n in ("bridge", "observer", "aip", "m3p2i", "disturbance",
-                                          "worker")},
+                extra={**{n: quiet for n in ("bridge", "observer", "aip", "disturbance",
+                                             "worker")},
+                       "m3p2i": (*quiet, *controller_args)},
             )  # fmt: skip
             for name, cmd in stack_commands(self.config, scenario):
                 self.stack.spawn(name, cmd)

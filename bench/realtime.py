@@ -13,9 +13,9 @@ runs), ``hz_p50`` / ``hz_p10`` (1 / the median and the 90th percentile of the
 intervals between the controller's commands within each run: the rate it holds
 half and 90 % of the time), ``inprocess_hz_p50`` (the median of the in-process
 runs' rates), ``paced_hz`` (1 / the scenario's control period: in realtime the
-controller starts an iteration at most once a period, since every iteration
-shifts its plan by one step, so it never runs faster than this, while lock-step
-runs as fast as the host allows), ``reference_hz`` (the lesser of the two: the
+controller, by default (``--iterate period``), starts an iteration at most once a
+period, so it never runs faster than this, while lock-step runs as fast as the
+host allows), ``reference_hz`` (the lesser of the two: the
 rate the in-process controller would hold if it were paced like the realtime one)
 and the ratios ``hz_p50_ratio`` / ``hz_p10_ratio`` to it (the targets), with
 ``inprocess_ratio_p50`` (``hz_p50`` over the unpaced in-process rate, for
@@ -129,9 +129,11 @@ def run_realtime(
     first_seed: int = 0,
     remote_bridge: bool = False,
     limit_ms: float | None = None,
+    controller_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Every case's realtime rows (see the module); ``limit_ms``: the host's physical
-    limit from ``bench speed`` to report beside them (None: not measured)."""
+    limit from ``bench speed`` to report beside them (None: not measured);
+    ``controller_args``: more options of the stack's controller (``--iterate state``)."""
     parsed = [parse_case(scenario, c) for c in (cases or (scenario.default_case,))]
     if remote_bridge and (why := netns_unavailable()) is not None:
         raise FieldError("remote-bridge", why)
@@ -151,7 +153,13 @@ def run_realtime(
         # the paced States are enough for the latencies, and keep this process (the
         # router, the follower) at what ``m3p2i up``'s costs
         live = stack.enter_context(
-            LiveStack(scenario, bridge_link=link, seed=first_seed, paced_states=True)
+            LiveStack(
+                scenario,
+                bridge_link=link,
+                seed=first_seed,
+                paced_states=True,
+                controller_args=tuple(controller_args),
+            )
         )
         rec = live.recorder
         assert rec is not None

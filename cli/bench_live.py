@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,10 @@ def add_live_bench_args(bsub: Any) -> None:
     rt.add_argument(
         "--remote-bridge", action="store_true",
         help="the bridge in its own network namespace across a veth link (root)",
+    )  # fmt: skip
+    rt.add_argument(
+        "--controller", default="", metavar="OPTIONS",
+        help="more options of the stack's controller, one string (e.g. '--iterate state')",
     )  # fmt: skip
     rt.add_argument("--json", type=Path, help="write the rows here")
     so = bsub.add_parser("soak", help="realtime episodes back to back: losses, rates, memory")
@@ -135,7 +140,7 @@ def _realtime(args: argparse.Namespace) -> int:
         raise UsageError("first-seed", "must be >= 0")
     doc = run_realtime(
         scenario, cases=cases, runs=args.runs, first_seed=args.first_seed,
-        remote_bridge=args.remote_bridge,
+        remote_bridge=args.remote_bridge, controller_args=shlex.split(args.controller),
     )  # fmt: skip
     print(write_json(args.json, doc))
     return 0

@@ -108,6 +108,7 @@ class ControlSettings:
 
     robot: str
     pace: Literal["realtime", "lockstep"] = "realtime"
+    iterate: Literal["period", "state"] = "period"
     idle_command: Literal["none", "zero"] = "none"
     seed: int = 0
     predict_latency: bool | None = None
@@ -345,7 +346,8 @@ class ControlLogic:
         """Answer a taken State: the command sent (through ``send``) or none, by the
         rules in docs/nodes.md. An iteration that raises is counted
         (``skipped``), logged and answered with no command."""
-        self.next_due = self._clock() + self.control_period
+        pause = self.control_period if self.settings.iterate == "period" else 0.0
+        self.next_due = self._clock() + pause
         answered = self._answered
         if (
             answered is not None

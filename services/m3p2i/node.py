@@ -47,6 +47,8 @@ class ControllerOptions(BaseModel):
         deadline_s: per-iteration rollout deadline, s of wall time
             (default: 0.8 x the scenario's control period).
         pace: ``realtime`` or ``lockstep`` (docs/nodes.md, "Pacing").
+        iterate: realtime only: ``period`` (at most one iteration per control period)
+            or ``state`` (the next as soon as a State newer than the last came).
         idle_command: ``none`` or ``zero``: what to send without a plan.
         seed: seed of the controller's sampler.
         predict_latency: realtime only: plan from the State predicted at the
@@ -81,6 +83,11 @@ class ControllerOptions(BaseModel):
         description="realtime: paced by State arrival, at most one iteration per period; "
         "lockstep: one iteration per State (as the bridge's --clock)",
         json_schema_extra={"flags": ["--pace", "--clock"]},
+    )
+    iterate: Literal["period", "state"] = Field(
+        default="period",
+        description="realtime: at most one iteration per control period, or the next as soon "
+        "as a newer State came",
     )
     idle_command: Literal["none", "zero"] = Field(
         default="none", description="command sent without a plan"
@@ -168,7 +175,8 @@ class ControllerNode(Service):
             pool=o.pool, use_remote=o.remote, local_threads=o.threads, deadline_s=deadline
         )
         settings = ControlSettings(
-            robot=self.keys.robot, pace=o.pace, idle_command=o.idle_command, seed=o.seed,
+            robot=self.keys.robot, pace=o.pace, iterate=o.iterate, idle_command=o.idle_command,
+            seed=o.seed,
             predict_latency=o.predict_latency, latency_window=o.latency_window,
             plan_sync=o.plan_sync, plan_sync_wait=o.plan_sync_wait,
             max_plan_samples=o.max_plan_samples,
