@@ -349,12 +349,21 @@ class Stack:
             ]
 
     def close(self, grace: float = 5.0) -> None:
+        """Stop every child (SIGTERM, then SIGKILL after ``grace`` s): the bridge first,
+        so that an orderly stop holds the robot before its controller goes (and the
+        bridge does not report a controller lost), then the rest together."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         with self._lock:
             children = list(self._children)
             self._children.clear()
+        first = [c for c in children if c.name == "bridge"]
+        self._terminate(first, grace)
+        self._terminate([c for c in children if c not in first], grace)
+
+    @staticmethod
+    def _terminate(children: Sequence[_Child], grace: float) -> None:
         for c in children:
             if c.proc.poll() is None:
                 c.proc.send_signal(signal.SIGTERM)

@@ -30,6 +30,8 @@ def _result(tmp_path: Path, *argv: str) -> dict:
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )  # fmt: skip
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    # an orderly stop is quiet: the bridge stops first and reports no controller lost
+    assert "WARNING" not in proc.stderr, proc.stderr[-3000:]
     doc = json.loads(out.read_text())
     for key in OWN[argv[0]]:
         assert key in doc, f"{argv[0]}: no {key}"
