@@ -18,6 +18,7 @@ Invalid values raise :class:`ConfigError` naming the field and its env var.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import os
 import re
@@ -39,10 +40,13 @@ from .json5 import load_json5
 
 __all__ = [
     "ENV_PREFIX",
+    "PROTECT_HINT",
     "BusSettings",
     "ConfigError",
     "add_bus_arguments",
     "check_environment",
+    "exposure_problem",
+    "is_loopback",
     "load_settings",
     "settings_from_args",
     "to_zenoh_config",
@@ -178,6 +182,53 @@ class BusSettings(BaseSettings):
     def uses_tls(self) -> bool:
         """Whether any endpoint is a ``tls/`` or ``quic/`` endpoint."""
         return any(e.startswith(("tls/", "quic/")) for e in (*self.connect, *self.listen))
+
+
+#: What a listen beyond loopback needs, named in its refusal.
+PROTECT_HINT = (
+    "listen on tls/ with a login (M3P2I_CERT, M3P2I_KEY and M3P2I_AUTH_DICTIONARY, or "
+    "M3P2I_ZENOH_CONFIG; certificates from deploy/make-tls.sh, roles from `m3p2i acl`, "
+    "compose: docker-compose.tls.yml), or say --insecure"
+)
+
+
+def _endpoint_host(endpoint: str) -> str:
+    """The host of ``proto/host:port`` (``[v6]`` unbracketed)."""
+    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    return host[1:-1] if host.startswith("[") and host.endswith("]") else host
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` listens on this host only (127.0.0.0/8, ::1, localhost)."""
+    host = _endpoint_host(endpoint)
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name: it may resolve to any interface
+        return False
+
+
+def exposure_problem(settings: BusSettings) -> str | None:
+    """Why ``settings``' listen endpoints let anyone on the network in, or None: a
+    listen beyond loopback needs TLS and a login (a user/password dictionary or client
+    certificates), or a native Zenoh config of the user's (whose access control this
+    package does not read). Protected by default, as Redis's protected mode is."""
+    if settings.zenoh_config is not None:
+        return None
+    login = settings.auth_dictionary is not None or settings.mtls
+    for endpoint in settings.listen:
+        if is_loopback(endpoint):
+            continue
+        if not endpoint.startswith(("tls/", "quic/")):
+            return (
+                f"{endpoint} is beyond loopback without TLS: anyone who reaches it can "
+                "command the robot"
+            )
+        if not login:
+            return f"{endpoint} has TLS but no login: anyone with the CA can command the robot"
+    return None
 
 
 def _config_error(exc: ValidationError) -> ConfigError:

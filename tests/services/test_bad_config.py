@@ -114,6 +114,8 @@ def test_a_bad_settings_file_stops_it(
         (["serve", "observer", "--delta", "-1"], "--delta"),
         (["run", "push-pull", "--quiet", "--delta", "-1"], "--delta"),
         (["up", "push-pull", "--quiet", "--listen", "notanendpoint"], "listen"),
+        (["up", "push-pull", "--quiet", "--listen", "tcp/0.0.0.0:7447"], "listen"),
+        (["serve", "router", "--listen", "tcp/0.0.0.0:7447"], "listen"),
         (["status", "--connect", "notanendpoint"], "connect"),
         (["serve", "bridge", "--listen", "tcp/"], "listen"),
         (["query", "planner", "--robot", "a/b"], "robot"),

@@ -28,6 +28,7 @@ from m3p2i_aip.cli.main import main
 from m3p2i_aip.schemas.codec import decode, encode
 from m3p2i_aip.schemas.export import JSON_DIR
 from m3p2i_aip.schemas.messages import Ack, Estop, ResetRequest, State
+from m3p2i_aip.services.runtime.config import is_loopback
 
 from tests.netns import free_tcp_port, netns_unavailable, veth_namespace
 from tests.support import scenario_bundle
@@ -169,6 +170,7 @@ def open_tap(endpoint: str, keys: list[str], deadline_s: float = 60.0) -> Iterat
 def up(endpoint: str, tmp: Path) -> subprocess.Popen[str]:
     cmd = [*M3P2I, "up", "push-pull", "--case", CASE, "--seed", str(SEED), "--skip", "bridge",
            "--clock", "realtime", "--until-done", "--quiet", "--listen", endpoint,
+           *([] if is_loopback(endpoint) else ["--insecure"]),  # a veth link of the test's
            "--json", str(tmp / "up.json")]  # fmt: skip
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
