@@ -4,7 +4,11 @@ Cases:
 - ``vanilla``: cube A on the table in front of the robot, cube B beside it;
 - ``shelf``: cube A on the shelf stand under the plate (a top grasp is
   blocked, a side grasp works);
-- ``table``: the vanilla placement, named for the top / side grasp study.
+- ``table``: the vanilla placement, named for the top / side grasp study;
+- ``beside-stand``: cube A on the table against the front (-x) face of the
+  shelf's stand, where a cube knocked off the stand comes to rest (the side
+  grasp's hand does not fit between cube and stand, a vertical hand's wrist
+  is in the plate).
 
 A start configuration fixes the arm (home pose, fingers open), both cubes'
 poses (seeded jitter in x, y and yaw) and whether the stick moves. Units:
@@ -24,8 +28,8 @@ from ..rotations import yaw_quat
 from .arm import ARM_JOINTS, FINGER_JOINTS, FINGER_RANGE, HOME_Q
 from .scene import CUBE_A, CUBE_B, STICK, SceneConfig
 
-Case = Literal["vanilla", "shelf", "table"]
-CASES: tuple[str, ...] = ("vanilla", "shelf", "table")
+Case = Literal["vanilla", "shelf", "table", "beside-stand"]
+CASES: tuple[str, ...] = ("vanilla", "shelf", "table", "beside-stand")
 
 
 @dataclass(frozen=True)
@@ -57,7 +61,9 @@ def start_configuration(
 
     ``seed=None`` gives the nominal placement. Jitter: x, y within
     ``cfg.jitter_xy`` (``cfg.shelf_jitter_xy`` for a cube on the shelf) and
-    yaw within ``cfg.jitter_yaw``. Raises ``ValueError`` for unknown cases.
+    yaw within ``cfg.jitter_yaw``; beside the stand the seed draws cube A's
+    place along the stand's front face (``beside_stand``). Raises
+    ``ValueError`` for unknown cases.
     """
     if case not in CASES:
         raise ValueError(f"unknown pick-place case {case!r}; known: {', '.join(CASES)}")
@@ -74,6 +80,10 @@ def start_configuration(
         ax, ay = cfg.shelf_xy
         az = cfg.shelf_cube_z
         ja = jitter(cfg.shelf_jitter_xy)
+    elif case == "beside-stand":
+        ax, ay, yaw = beside_stand(cfg, rng)
+        az = cfg.table_cube_z
+        ja = (0.0, 0.0, yaw)
     else:
         ax, ay = cfg.cube_a_xy
         az = cfg.table_cube_z
@@ -90,6 +100,23 @@ def start_configuration(
         cube_b=cube_b,
         stick_moving=stick_moving,
     )
+
+
+def beside_stand(cfg: SceneConfig, rng: np.random.Generator | None = None) -> tuple[float, ...]:
+    """Cube A's (x, y, yaw) on the table against the stand's front (-x) face, its nearest
+    edge ``cfg.beside_stand_gap`` m from it: at ``cfg.beside_stand_dy`` along the face
+    with yaw 0, or with ``rng`` anywhere along it that keeps the cube's face against the
+    stand's (|dy| up to the stand's half width less the cube's) with yaw within
+    ``cfg.jitter_yaw``."""
+    sx, sy = cfg.shelf_xy
+    half_x, half_y = cfg.shelf_size[0] / 2, cfg.shelf_size[1] / 2
+    dy, yaw = cfg.beside_stand_dy, 0.0
+    if rng is not None:
+        span = half_y - cfg.cube_half
+        dy = float(rng.uniform(-span, span))
+        yaw = float(rng.uniform(-cfg.jitter_yaw, cfg.jitter_yaw))
+    reach = cfg.cube_half * (abs(np.cos(yaw)) + abs(np.sin(yaw)))
+    return float(sx - half_x - cfg.beside_stand_gap - reach), float(sy + dy), yaw
 
 
 def stick_state(

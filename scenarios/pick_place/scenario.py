@@ -36,8 +36,10 @@ distances).
 
 Cases: ``vanilla`` (cube A on the table, no disturbance), ``reactive`` (the
 vanilla start; the hand of :mod:`.hand` moves the cubes at run time),
-``shelf`` (cube A on the stand under the plate) and ``table`` (the vanilla
-placement, for the top / side grasp study). Units: metres, radians, seconds.
+``shelf`` (cube A on the stand under the plate), ``table`` (the vanilla
+placement, for the top / side grasp study) and ``beside-stand`` (cube A on
+the table against the stand's front face, where a cube knocked off the
+stand comes to rest). Units: metres, radians, seconds.
 """
 
 from __future__ import annotations
@@ -79,7 +81,7 @@ from .view import scene_view
 from .world import CUBES, EXTRA_PLACE_ERROR, MOVE_KINDS, PickPlaceWorld
 
 NAME = "pick-place"
-CASES: tuple[str, ...] = ("vanilla", "reactive", "shelf", "table")
+CASES: tuple[str, ...] = ("vanilla", "reactive", "shelf", "table", "beside-stand")
 #: The ``GripperCommands`` field each action pins the fingers to.
 GRIPPER_COMMANDS: dict[str, str] = {
     "reach": "open",

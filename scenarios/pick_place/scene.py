@@ -128,6 +128,14 @@ class SceneConfig(BaseModel):
     jitter_xy: float = Field(default=0.02, ge=0, description="seeded cube xy jitter bound, m")
     jitter_yaw: float = Field(default=0.2, ge=0, description="seeded cube yaw jitter bound, rad")
     shelf_jitter_xy: float = Field(default=0.01, ge=0)
+    beside_stand_dy: float = Field(
+        default=-0.044,
+        description="beside-stand: cube A's y off the stand's centre along its front face, m (where"
+        " the pick knocked it in realtime shelf seed 8); a seed draws it along the face",
+    )
+    beside_stand_gap: float = Field(
+        default=0.002, ge=0, description="beside-stand: cube A's nearest edge to the stand, m"
+    )
     world_timestep: float = Field(default=0.002, gt=0)
     rollout_timestep: float = Field(default=0.01, gt=0)
     world_iterations: int = Field(default=50, gt=0)

@@ -59,7 +59,7 @@ def test_rollout_state_copies_the_world(scenario: PickPlaceScenario) -> None:
 
 
 def test_cases_and_observation(scenario: PickPlaceScenario) -> None:
-    assert set(CASES) == {"vanilla", "reactive", "shelf", "table"}
+    assert set(CASES) == {"vanilla", "reactive", "shelf", "table", "beside-stand"}
     r = scenario.start(request_for(scenario, "reactive", 5))
     v = scenario.start(request_for(scenario, "vanilla", 5))
     np.testing.assert_array_equal(r.cube_a, v.cube_a)
