@@ -300,12 +300,20 @@ class CostWeights(BaseModel):
         default=20.0,
         ge=0,
         description="top reach: cost-to-go of exp(-max(c, 0) / top_clearance_scale), c the signed "
-        "distance of a vertical hand on cube A to the shelf, m (ours)",
+        "distance of a top grasp's hand on cube A to the shelf (vertical, or leaning when the "
+        "vertical one comes near it and no side grasp is found: SidePlannerConfig.top_leans), m "
+        "(ours)",
     )
     top_clearance_scale: float = Field(
         default=0.005,
         gt=0,
         description="top reach: the blocked top grasp's decay length, m (ours)",
+    )
+    side_blocked: float = Field(
+        default=20.0,
+        ge=0,
+        description="side reach: cost-to-go while the planner finds no side grasp of cube A, as "
+        "top_clearance's for a blocked top grasp (ours)",
     )
     obstacle: float = Field(
         default=1.0,
@@ -476,22 +484,29 @@ def top_clearance_cost(
 ) -> Array:
     """(Ours) the top grasp's cost-to-go for a blocked target, (K, T), the same at every
     step: w exp(-max(c, 0) / scale) with c the signed distance (m) of the robot's
-    geoms at the IK joints of a vertical hand on cube A to the shelf's plate and post
-    (``SideGraspPlanner.top_clearance``, for ``start_cube_poses``).
+    geoms at the IK joints of a top grasp of cube A to the shelf (a vertical hand, or,
+    when that comes near it and no side grasp is found, one leaning away from it;
+    ``SideGraspPlanner.top_clearance``, for ``start_cube_poses``).
     Under the plate c < 0 (link 7 is in it): the 0.16 s horizon cannot see that the
     top grasp ends there, and without it the top alternative kept the weight while
-    its hand rested at the plate's edge."""
+    its hand rested at the plate's edge. Beside the stand the vertical hand's wrist
+    is in the plate too, but a hand leaning 20 to 30 degrees clears it (c > 0)."""
     return np.full(traj.sensor.shape[:2], top_clearance_value(traj, env, w, planner))
 
 
 def top_clearance_value(
     traj: Trajectory, env: EnvState, w: CostWeights, planner: SideGraspPlanner
 ) -> float:
-    """:func:`top_clearance_cost`'s one value (0 without weight or obstacles)."""
+    """:func:`top_clearance_cost`'s one value (0 without weight or obstacles). A leaning
+    hand counts only while no side grasp is found: the top reach aims at a vertical
+    hand and leans only as far as the shelf's clearance term pushes it, slower than a
+    planned side grasp (cube A against the stand's +y face: with the lean counted the
+    top alternative took the weight from the side grasp and placed in 15 s or not at
+    all, against 7 to 8 s from the side)."""
     if w.top_clearance == 0 or not planner.obstacle_geoms:
         return 0.0
-    a_pos, a_quat, _, _ = start_cube_poses(traj, env)
-    c = planner.top_clearance(a_pos, a_quat)
+    poses = start_cube_poses(traj, env)
+    c = planner.top_clearance(poses[0], poses[1], planner.plan(*poses) is None)
     return w.top_clearance * math.exp(-max(c, 0.0) / w.top_clearance_scale)
 
 
@@ -688,8 +703,9 @@ def _zeros(traj: Trajectory) -> Array:
 @dataclass(frozen=True)
 class TaskCost:
     """An action's own term, a CostFn: ``reach`` (the grasp ``grasp`` with its ``psi``;
-    with ``side_planner``, a side reach through its planned approach and a top reach
-    with the blocked column's cost-to-go), ``pick``, ``prePlace`` or ``place``.
+    with ``side_planner``, a side reach through its planned approach, or with the
+    ``side_blocked`` cost-to-go when no side grasp is found, and a top reach with the
+    blocked column's cost-to-go), ``pick``, ``prePlace`` or ``place``.
 
     Computed by the compiled kernels (kernels.py); :meth:`reference` is the same term by
     this module's numpy functions."""
@@ -714,6 +730,8 @@ class TaskCost:
                 side = side_plan_for(traj, env, planner)
             if side is None:
                 kernels.reach_top(s, ix, self.psi, dt, w, out)
+                if planner is not None and self.grasp == "side":
+                    out += self.weights.side_blocked
             else:
                 q_grasp, q_pre = np.asarray(side.q_grasp, float), np.asarray(side.q_pre, float)
                 kernels.reach_side(
@@ -745,7 +763,9 @@ class TaskCost:
                 return reach_cost(traj, env, self.psi, w) + top_clearance_cost(
                     traj, env, w, planner
                 )
-            return reach_cost(traj, env, self.psi, w, side_plan_for(traj, env, planner))
+            side = side_plan_for(traj, env, planner)
+            blocked = w.side_blocked if side is None else 0.0
+            return reach_cost(traj, env, self.psi, w, side) + blocked
         if self.action == "pick":
             return pick_cost(traj, env, w)
         if self.action == "prePlace":
@@ -871,10 +891,11 @@ def build_cost(
     ``noise`` and ``samples``, the alternative's sampling scale and count, which
     the scenario's binding reads and the cost ignores (``PickPlaceScenario.sampled``).
     ``obstacles``: the shelf's boxes (the clearance term); ``side_planner``:
-    where a side reach aims (its approach funnel and joint guide) and whether
-    a top grasp is blocked (the top reach's cost-to-go); without it a side
-    reach is the tilt term with the top's hover gate scaled by psi. Raises ``KeyError`` for
-    unknown actions and ``ValueError`` for unknown params, both naming the
+    where a side reach aims (its approach funnel and joint guide; with no grasp
+    found, the ``side_blocked`` cost-to-go) and whether a top grasp is blocked
+    (the top reach's cost-to-go); without it a side reach is the tilt term with
+    the top's hover gate scaled by psi. Raises ``KeyError`` for unknown actions
+    and ``ValueError`` for unknown params, both naming the
     valid ones.
     """
     w = weights or CostWeights()

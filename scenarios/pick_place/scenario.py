@@ -74,7 +74,7 @@ from .costs import CUBE_POSE_SENSORS, ENV_STICK_POS, ENV_STICK_VEL, CostWeights,
 from .hand import CubeHandScheduler, DisturbanceConfig
 from .observer import ObserverConfig, PickPlaceStateObserver
 from .obstacles import shelf_obstacles
-from .scene import CUBE_A, SHELF_OBSTACLE_GEOMS, SceneConfig, build_rollout_model
+from .scene import CUBE_A, SHELF_GEOMS, SceneConfig, build_rollout_model
 from .side_grasp import SideGraspPlanner, SidePlannerConfig
 from .tracker import PickPlaceTracker
 from .view import scene_view
@@ -267,7 +267,7 @@ class PickPlaceScenario(ScenarioBase[PickPlaceConfig, StartConfig]):
         self.side_planner = SideGraspPlanner(
             self.rollout_model,
             np.array(HOME_Q),
-            SHELF_OBSTACLE_GEOMS,
+            SHELF_GEOMS,
             SidePlannerConfig(
                 psi=w.side_psi,
                 standoff=w.side_standoff,

@@ -238,6 +238,9 @@ def _box(
 
 #: The shelf's geoms above its stand, which the arm must clear.
 SHELF_OBSTACLE_GEOMS: tuple[str, ...] = ("shelf_plate", "shelf_post")
+#: The whole shelf, stand included: what a planned grasp's hand must clear (a cube resting
+#: on the table against the stand leaves no room for a finger or the hand on that side).
+SHELF_GEOMS: tuple[str, ...] = ("shelf_stand", *SHELF_OBSTACLE_GEOMS)
 
 
 def robot_geoms(model: mujoco.MjModel) -> list[int]:

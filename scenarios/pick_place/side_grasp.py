@@ -17,7 +17,7 @@ import numpy as np
 
 from ...core.numerics import dot
 from ...core.types import Array
-from .arm import ARM_JOINTS, JOINT_LIMITS
+from .arm import ARM_JOINTS, FINGER_JOINTS, FINGER_RANGE, JOINT_LIMITS
 from .geometry import quat_to_mat
 from .ik import ArmIK
 from .scene import robot_geoms
@@ -44,13 +44,30 @@ class SideGrasp:
     travel: float
 
 
+@dataclass
+class _TopEntry:
+    """The top grasp of one cache key: cube A's rounded place (3,) and yaw, the vertical
+    hand's clearance (m) and reached (closing axis, joints), the leaning one's (None
+    until asked)."""
+
+    a_pos: Array
+    a_yaw: float
+    vertical: float
+    reached: list[tuple[Array, Array]]
+    leaning: float | None = None
+
+
 @dataclass(frozen=True)
 class SidePlannerConfig:
     """psi: |cos| of the gripper axis to the vertical; standoff (m); reach_offset: grasp
     point above cube A's centre (m); place_height: cube A's centre above B's at the
     pre-place point (m); room: joint-limit room the poses keep (rad); path_samples:
     checks along home -> pre-grasp; distmax: the geom distances looked at (m);
-    key_pos (m), key_yaw (rad): the cache's rounding."""
+    key_pos (m), key_yaw (rad): the cache's rounding; top_leans (rad): the tilts of
+    the hand from the vertical a top grasp may take (``top_clearance(lean=True)``) when
+    the vertical one comes within ``lean_below`` m of an obstacle (the top reach's tilt
+    term charges 3 (1 - cos): 0.4 at 30 degrees); finger_opening: each finger's opening
+    (m) in the checked poses (the reach opens the gripper fully)."""
 
     psi: float = 0.5
     standoff: float = 0.16
@@ -61,6 +78,9 @@ class SidePlannerConfig:
     distmax: float = 0.2
     key_pos: float = 0.005
     key_yaw: float = 0.02
+    top_leans: tuple[float, ...] = (math.radians(10), math.radians(20), math.radians(30))
+    lean_below: float = 0.02
+    finger_opening: float = FINGER_RANGE[1]
 
 
 def _yaw(quat: Array) -> float:
@@ -101,9 +121,16 @@ class SideGraspPlanner:
         self._robot_geoms = robot_geoms(model)
         names = {model.geom(i).name for i in range(model.ngeom)}
         self._obstacle_geoms = [model.geom(n).id for n in obstacle_geoms if n in names]
+        # the poses are checked with the fingers open, as the reach holds them, on a data of
+        # their own: the IK's keeps the model's finger joints, on which its answers depend
+        # in the last bits (the Jacobian's centres of mass)
+        self._check = mujoco.MjData(model)
+        self._check_qadr = np.array([int(model.joint(n).qposadr[0]) for n in ARM_JOINTS])
+        for name in FINGER_JOINTS:
+            self._check.qpos[model.joint(name).qposadr[0]] = self.cfg.finger_opening
         self._lock = threading.Lock()
         self._cache: dict[tuple[int, ...], SideGrasp | None] = {}
-        self._top_cache: dict[tuple[int, ...], float] = {}
+        self._top_cache: dict[tuple[int, ...], _TopEntry] = {}
 
     def _key(self, positions: tuple[Array, ...], yaws: tuple[float, ...]) -> tuple[int, ...]:
         """Cache key: positions (3,) over ``key_pos``, yaws wrapped to the cube's quarter
@@ -132,24 +159,34 @@ class SideGraspPlanner:
                 self._cache[key] = self._plan(a, a_yaw, b, b_yaw)
             return self._cache[key]
 
-    def top_clearance(self, a_pos: Array, a_quat: Array) -> float:
+    def top_clearance(self, a_pos: Array, a_quat: Array, lean: bool = False) -> float:
         """The clearance (m) of the top grasp of cube A at (a_pos (3,), a_quat (4,)) to the
         obstacles: the gripper axis down, the fingers along either horizontal face normal,
         the robot's geoms at the IK joints; the larger of the two faces, -inf if neither
-        pose is reached within the joint limits. Cached like ``plan``."""
+        pose is reached within the joint limits. With ``lean``, if that comes within
+        ``lean_below`` of an obstacle, hands leaning by ``top_leans`` towards a face normal
+        count too (the largest clearance of all). Cached like ``plan``."""
         key = self._key((a_pos,), (_yaw(a_quat),))
         with self._lock:
-            if key not in self._top_cache:
+            entry = self._top_cache.get(key)
+            if entry is None:
                 if len(self._top_cache) > 256:
                     self._top_cache.clear()
                 (a,), (a_yaw,) = self._poses(key, 1)
-                self._top_cache[key] = self._top(a, a_yaw)
-            return self._top_cache[key]
+                entry = self._top_cache[key] = _TopEntry(a, a_yaw, *self._top(a, a_yaw))
+            if not lean or entry.vertical >= self.cfg.lean_below:
+                return entry.vertical
+            if entry.leaning is None:
+                entry.leaning = self._leaning(entry.a_pos, entry.a_yaw, entry.reached)
+            return max(entry.vertical, entry.leaning)
 
-    def _top(self, a_pos: Array, a_yaw: float) -> float:
+    def _top(self, a_pos: Array, a_yaw: float) -> tuple[float, list[tuple[Array, Array]]]:
+        """The vertical top grasp's clearance (m) and the (closing axis (3,), joints (7,))
+        of each pose reached."""
         target = a_pos + np.array([0.0, 0.0, self.cfg.reach_offset])
         down = np.array([0.0, 0.0, -1.0])
         best = -np.inf
+        reached: list[tuple[Array, Array]] = []
         for k in range(2):
             az = a_yaw + k * math.pi / 2
             y = np.array([math.cos(az), math.sin(az), 0.0])
@@ -160,16 +197,43 @@ class SideGraspPlanner:
                 r = self.ik.solve(target, down, sign * y, seed)
                 if r.ok() and self._in_limits(r.q):
                     best = max(best, self._clearance(r.q))
+                    reached.append((sign * y, r.q))
+        return float(best), reached
+
+    def _leaning(self, a_pos: Array, a_yaw: float, reached: list[tuple[Array, Array]]) -> float:
+        """The best clearance (m) of a top grasp of cube A at ``a_pos`` leaning towards one
+        of its four horizontal face normals by ``top_leans`` (each lean's IK seeded with
+        the last one reached, from the vertical grasp's joints ``reached``); -inf if none
+        is reached. The hand's top moves away from the lean: beside the stand, the vertical
+        hand's wrist is in the plate and one leaning 20 to 30 degrees towards the stand
+        clears it."""
+        target = a_pos + np.array([0.0, 0.0, self.cfg.reach_offset])
+        best = -np.inf
+        up = np.array([0.0, 0.0, 1.0])
+        for k in range(4):
+            az = a_yaw + k * math.pi / 2
+            lean = np.array([math.cos(az), math.sin(az), 0.0])
+            for closing, q in reached:
+                seed = q
+                for tilt in self.cfg.top_leans:
+                    z = math.sin(tilt) * lean - math.cos(tilt) * up
+                    y = closing - float(dot(closing, z)) * z
+                    r = self.ik.solve(target, z, y, seed)
+                    if r.ok() and self._in_limits(r.q):
+                        best = max(best, self._clearance(r.q))
+                        seed = r.q
         return float(best)
 
     def _clearance(self, q: Array) -> float:
-        """The least signed distance (m) between the robot's geoms at joints q and the
-        obstacle geoms (``mj_geomDistance`` on the model's own shapes, whatever their
-        contact bits), at most ``distmax``; +inf without obstacle geoms."""
+        """The least signed distance (m) between the robot's geoms at joints q, fingers
+        ``finger_opening`` open, and the obstacle geoms (``mj_geomDistance`` on the
+        model's own shapes, whatever their contact bits), at most ``distmax``; +inf
+        without obstacle geoms."""
         if not self._obstacle_geoms:
             return math.inf
-        self.ik.forward(q)
-        m, d = self.ik.model, self.ik.data
+        m, d = self.ik.model, self._check
+        d.qpos[self._check_qadr] = q
+        mujoco.mj_kinematics(m, d)
         best = self.cfg.distmax
         for g in self._robot_geoms:
             for o in self._obstacle_geoms:
