@@ -67,7 +67,11 @@ class SidePlannerConfig:
     the hand from the vertical a top grasp may take (``top_clearance(lean=True)``) when
     the vertical one comes within ``lean_below`` m of an obstacle (the top reach's tilt
     term charges 3 (1 - cos): 0.4 at 30 degrees); finger_opening: each finger's opening
-    (m) in the checked poses (the reach opens the gripper fully)."""
+    (m) in the checked poses (the reach opens the gripper fully); max_carry: the most
+    joint travel grasp -> pre-place (rad, L1) a kept candidate asks of the carry (the
+    front approach beside the stand, pointing +x, asks 6.2 to 6.5 and its carry stalls
+    with joint 5 at its limit; the plans kept on the shelf and the table ask 5.3 at
+    most)."""
 
     psi: float = 0.5
     standoff: float = 0.16
@@ -81,6 +85,7 @@ class SidePlannerConfig:
     top_leans: tuple[float, ...] = (math.radians(10), math.radians(20), math.radians(30))
     lean_below: float = 0.02
     finger_opening: float = FINGER_RANGE[1]
+    max_carry: float = 6.0
 
 
 def _yaw(quat: Array) -> float:
@@ -293,7 +298,10 @@ class SideGraspPlanner:
             q_place = self._solve(place, z_p, y_p, [q_grasp], (1.0, -1.0))
             if q_place is None:
                 continue
-            travel = float(np.abs(q_pre - self.home).sum() + np.abs(q_place - q_grasp).sum())
+            carry = float(np.abs(q_place - q_grasp).sum())
+            if carry > c.max_carry:
+                continue
+            travel = float(np.abs(q_pre - self.home).sum() + carry)
             if best is None or travel < best.travel:
                 best = SideGrasp(z, y, target, q_grasp, q_pre, q_place, c.standoff, travel)
         return best

@@ -73,6 +73,18 @@ def test_beside_the_stand_no_side_grasp_fits_and_a_leaning_top_grasp_does(
     g = blind.plan(*a, *b)
     assert g is not None and g.approach[1] < -0.8
     assert _stand_contacts(g.q_grasp) > 0
+    # nearer the stand's +y end the front approach (pointing +x) is reached, but its place
+    # pose is a reconfiguration away (the carry stalls with joint 5 at its limit)
+    seed17 = scenario.start_of("beside-stand", 17)
+    a17 = (seed17.cube_a[:3], seed17.cube_a[3:], seed17.cube_b[:3], seed17.cube_b[3:])
+    assert planner.plan(*a17) is None
+    lax = SideGraspPlanner(
+        scenario.rollout_model, np.array(HOME_Q), scene.SHELF_GEOMS,
+        dataclasses.replace(planner.cfg, max_carry=np.inf),
+    )  # fmt: skip
+    front = lax.plan(*a17)
+    assert front is not None and front.approach[0] > 0.8
+    assert np.abs(front.q_place - front.q_grasp).sum() > planner.cfg.max_carry
     # a vertical hand's wrist is in the plate; one leaning away from it clears the shelf
     target = a[0] + [0.0, 0.0, scenario.weights.reach_offset]
     down, across = np.array([0, 0, -1.0]), np.array([0, 1.0, 0])
