@@ -36,8 +36,10 @@ distances).
 
 Cases: ``vanilla`` (cube A on the table, no disturbance), ``reactive`` (the
 vanilla start; the hand of :mod:`.hand` moves the cubes at run time),
-``shelf`` (cube A on the stand under the plate) and ``table`` (the vanilla
-placement, for the top / side grasp study). Units: metres, radians, seconds.
+``shelf`` (cube A on the stand under the plate), ``table`` (the vanilla
+placement, for the top / side grasp study) and ``beside-stand`` (cube A on
+the table against the stand's front face, where a cube knocked off the
+stand comes to rest). Units: metres, radians, seconds.
 """
 
 from __future__ import annotations
@@ -72,14 +74,14 @@ from .costs import CUBE_POSE_SENSORS, ENV_STICK_POS, ENV_STICK_VEL, CostWeights,
 from .hand import CubeHandScheduler, DisturbanceConfig
 from .observer import ObserverConfig, PickPlaceStateObserver
 from .obstacles import shelf_obstacles
-from .scene import CUBE_A, SHELF_OBSTACLE_GEOMS, SceneConfig, build_rollout_model
+from .scene import CUBE_A, SHELF_GEOMS, SceneConfig, build_rollout_model
 from .side_grasp import SideGraspPlanner, SidePlannerConfig
 from .tracker import PickPlaceTracker
 from .view import scene_view
 from .world import CUBES, EXTRA_PLACE_ERROR, MOVE_KINDS, PickPlaceWorld
 
 NAME = "pick-place"
-CASES: tuple[str, ...] = ("vanilla", "reactive", "shelf", "table")
+CASES: tuple[str, ...] = ("vanilla", "reactive", "shelf", "table", "beside-stand")
 #: The ``GripperCommands`` field each action pins the fingers to.
 GRIPPER_COMMANDS: dict[str, str] = {
     "reach": "open",
@@ -265,7 +267,7 @@ class PickPlaceScenario(ScenarioBase[PickPlaceConfig, StartConfig]):
         self.side_planner = SideGraspPlanner(
             self.rollout_model,
             np.array(HOME_Q),
-            SHELF_OBSTACLE_GEOMS,
+            SHELF_GEOMS,
             SidePlannerConfig(
                 psi=w.side_psi,
                 standoff=w.side_standoff,
