@@ -260,6 +260,8 @@ class LiveStack:
                 cmd = [sys.executable, "-m", "m3p2i_aip.cli.main", "serve", "router"]
                 for ep in listen:
                     cmd += ["--listen", ep]
+                if bridge_link is not None:  # the bench's own veth link to the bridge
+                    cmd += ["--insecure"]
                 self.router_stack.spawn("router", cmd)
                 wait_listening(self.port, 30.0)
             else:

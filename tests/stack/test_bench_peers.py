@@ -19,6 +19,7 @@ from m3p2i_aip.core.m3p2i.controller import M3P2I
 from m3p2i_aip.core.m3p2i.evaluate import LocalEvaluator
 from m3p2i_aip.core.m3p2i.rollout import RolloutBackend
 from m3p2i_aip.core.scenario import FixedPlan, state_message
+from m3p2i_aip.scenarios.addons import speed_cases_of
 
 from tests.scenarios.toy.scenario import ToyScenario
 from tests.support import scenario_bundle
@@ -31,7 +32,7 @@ class _Toy(ToyScenario):
 
 
 def _case(scenario, name: str | None = None):
-    cases = scenario.speed_cases()
+    cases = speed_cases_of(scenario)
     case = cases[name or next(iter(cases))]
     state = state_message(case.world.read(), scenario.name)
     bound = scenario.skills(scenario.sampled(case.specs))

@@ -152,7 +152,8 @@ def test_bridge_in_its_own_network_namespace(tmp_path):
     with veth_namespace() as link:
         port = free_tcp_port()
         endpoint = f"tcp/{link.host_ip}:{port}"
-        proc = _up(endpoint, tmp_path, "--skip", "bridge")
+        # the test's own veth link: a listen beyond loopback, so --insecure
+        proc = _up(endpoint, tmp_path, "--skip", "bridge", "--insecure")
         time.sleep(1.0)
         bridge_cmd = link.exec_argv(
             [*M3P2I, "serve", "bridge", "--mode", "client", "--connect", endpoint, "--scenario",
