@@ -174,8 +174,10 @@ def test_record_echo_json_set_status_and_replay(tmp_path: Path) -> None:
     # every State of the episode is there: the bridge numbers them, none is missing
     seqs = [s.seq for s in states]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
-    first = [s for s in states if s.episode == states[0].episode]
-    assert first[0].sim_time == 0.0 and max(s.sim_time for s in first) >= result["time"] - 1e-9
+    # up.json is the last episode's that ended: the first, or the next one when it ended
+    # before the test stopped up
+    ended = [s for s in states if s.episode == result["config"]["episode"]]
+    assert ended[0].sim_time == 0.0 and max(s.sim_time for s in ended) >= result["time"] - 1e-9
     assert all(
         abs(s.wall_time * 1e9 - t) < 1e3 for s, t in zip(states, _log_times(record), strict=True)
     )
