@@ -20,7 +20,7 @@ from ..schemas import keys
 from ..services.episode import StackEpisode
 from ..services.launcher import StackConfig
 from ..services.manifest import STACK
-from ..services.runtime.config import PROTECT_HINT, BusSettings, exposure_problem
+from ..services.runtime.config import BusSettings, add_insecure_argument, exposure_refusal
 from .errors import UsageError
 from .run import episode_request
 from .scenario_args import (
@@ -89,11 +89,7 @@ def add_up_args(p: argparse.ArgumentParser, scenario: Scenario | None) -> Scenar
     p.add_argument("--case", default=None, help=f"{cases}{default}")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
     p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="endpoint of the embedded router")
-    p.add_argument(
-        "--insecure", action="store_true",
-        help="listen beyond loopback without TLS and a login (anyone who reaches the port "
-        "can command the robot)",
-    )  # fmt: skip
+    add_insecure_argument(p)
     p.add_argument("--robot", default="robot0", help="robot namespace")
     p.add_argument("--until-done", action="store_true", help="exit after one episode")
     p.add_argument("--json", type=Path, help="write the (last) episode result here")
@@ -205,11 +201,10 @@ def up_options(ns: argparse.Namespace, flags: ScenarioFlags | None) -> UpOptions
             "listen", f"expected an endpoint like tcp/127.0.0.1:7447, got {ns.listen!r}"
         )
     # the embedded router's settings: the endpoint, and TLS and a login from M3P2I_*
-    exposed = exposure_problem(BusSettings(mode="router", listen=[ns.listen]))
-    if exposed is not None:
-        if not ns.insecure:
-            raise UsageError("listen", f"{exposed}; {PROTECT_HINT}")
-        logging.getLogger("m3p2i.up").warning("--insecure: %s", exposed)
+    router = BusSettings(mode="router", listen=[ns.listen])
+    refusal = exposure_refusal(router, ns.insecure, logging.getLogger("m3p2i.up"))
+    if refusal is not None:
+        raise UsageError("listen", refusal)
     if ns.video is not None:
         _check_rendering()
     if ns.viewer is not None:

@@ -234,7 +234,6 @@ class _Iteration:
         self.scenario, self.ctrl, self.backend = scenario, ctrl, backend
         self.on_step, self.policy = on_step, policy
         self.ms: list[float] = []
-        self._planned_from: float | None = None  # sim s of the last iteration's State
 
     def __call__(self, state: State, specs: list[CostSpec]) -> tuple[Array, Mapping[str, float]]:
         """The command (nu,) for ``state`` and the alternatives' weight shares."""
@@ -248,10 +247,8 @@ class _Iteration:
             command, shares = self.policy(bound, state0, env)
             self.ms.append((time.perf_counter() - t0) * 1e3)
         else:
-            if self._planned_from is not None:  # one period in this loop: no change
-                period = sc.cfg.control_period
-                self.ctrl.advance((state.sim_time - self._planned_from) / period)
-            self._planned_from = state.sim_time
+            # one period after the last in this loop: the warm start as update left it
+            self.ctrl.plan_from(state.sim_time, sc.cfg.control_period)
             evaluator: Evaluator = LocalEvaluator(self.backend, sc.layout, state0, env, bound.costs)
             best = BestSamples(evaluator, self.ctrl.discount) if self.on_step is not None else None
             res = self.ctrl.step(bound.alternatives, best or evaluator)

@@ -14,9 +14,9 @@ asks for its own count):
 then u_0 is the command and u and every mu_i are shifted back one step: the warm start of
 an iteration one control period later. When the next iteration plans from a State more
 or less than one period later (a realtime controller that overran its period, or one
-that iterates on every new State), :meth:`M3P2I.advance` shifts them by the periods that
-passed instead, fractional steps interpolated. With N = 1 this is classic MPPI with
-Halton-spline noise.
+that iterates on every new State), :meth:`M3P2I.plan_from` shifts them by the periods
+that passed instead (:meth:`M3P2I.advance`), fractional steps interpolated. With N = 1
+this is classic MPPI with Halton-spline noise.
 """
 
 from __future__ import annotations
@@ -179,8 +179,10 @@ class M3P2I:
         self.betas: dict[str, float] = {}
         self.beta_blend = self.cfg.beta_init
         self._ready: Array | None = None  # noise drawn ahead by prepare()
-        # the last plan and means before their back-shift (None before the first)
-        self._unshifted: tuple[Array, dict[str, Array]] | None = None
+        # the last plan and means before their back-shift, and the sim time (s) they are
+        # of when the caller said it (plan_from); None before the first iteration
+        self._unshifted: tuple[Array, dict[str, Array], float | None] | None = None
+        self._plan_time: float | None = None  # the sim time the next iteration plans from
 
     def warm_from(self, other: M3P2I) -> None:
         """Go on from ``other``'s means, temperatures and last plan (a controller of the
@@ -193,6 +195,15 @@ class M3P2I:
         self.beta_blend = other.beta_blend
         self._unshifted = other._unshifted
 
+    def plan_from(self, sim_time: float, period: float) -> None:
+        """The next iteration plans from sim time ``sim_time`` (s), its iterations meant to
+        be ``period`` s apart: u and every mean move by the periods since the sim time of
+        the last iteration's plan (:meth:`advance`; not before the first, nor when that
+        one's time was not said), and the next plan is of ``sim_time``."""
+        self._plan_time = sim_time
+        if self._unshifted is not None and (last := self._unshifted[2]) is not None:
+            self.advance(max(sim_time - last, 0.0) / period)
+
     def advance(self, steps: float) -> None:
         """The next iteration plans from ``steps`` control periods after the last one (its
         State's sim time minus the last's, over the period): u and every mean become the
@@ -201,13 +212,11 @@ class M3P2I:
         iteration nothing is shifted."""
         if self._unshifted is None:
             return
-        plan, means = self._unshifted
+        plan, means, _ = self._unshifted
         if abs(steps - 1.0) <= WHOLE_STEP_TOLERANCE:
             return  # update's own shift
         self.u = shift_by(plan, steps)
-        for key in self.means:
-            if key in means:
-                self.means[key] = shift_by(means[key], steps)
+        self.means = {key: shift_by(mean, steps) for key, mean in means.items()}
 
     def prepare(self, alternatives: Sequence[Alternative]) -> None:
         """Draw the next iteration's noise now, for ``alternatives``' sample counts: a
@@ -308,7 +317,7 @@ class M3P2I:
                 rep.weight_share = float(blend.weights[g.start : g.stop].sum())
         plan = np.clip(self.u, self.u_min, self.u_max)
         command = plan[0].copy()
-        self._unshifted = (plan, dict(self.means))
+        self._unshifted = (plan, dict(self.means), self._plan_time)
         self.u = _shift(plan)
         for key in self.means:
             self.means[key] = _shift(self.means[key])

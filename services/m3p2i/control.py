@@ -83,12 +83,12 @@ class Reply:
     iteration, the blended sequence it evaluated, ``plan`` (H, nu), row k for the sim time
     ``plan_start + k plan_step`` (s; row 0 is ``ctrl``, ``plan_start`` the State's sim
     time or, predicting the latency, that much later), so that a bridge plays its later
-    rows when no newer command has come; None for a zero or hold command."""
+    rows when no newer command has come; the three None for a zero or hold command."""
 
     ctrl: Array
     plan: Array | None = None
-    plan_start: float = 0.0
-    plan_step: float = 0.0
+    plan_start: float | None = None
+    plan_step: float | None = None
 
 
 @dataclass(frozen=True)
@@ -194,7 +194,6 @@ class ControlLogic:
         # the control thread's own
         self._episode: int | None = None  # the episode the controller's means are of
         self._answered: tuple[int, float, Reply] | None = None  # (episode, sim time, sent)
-        self._planned_from: float | None = None  # sim s the means' row 0 is for
         self._bound_keys: tuple[str, ...] = ()
         self._bound: BoundSkills | None = None
         self._sampled: list[PlanAlternative] = []
@@ -372,10 +371,9 @@ class ControlLogic:
                 )  # fmt: skip
             return Answer.WAIT
 
-    def _reply(self, state: State, reply: Reply | Array) -> None:
-        sent = reply if isinstance(reply, Reply) else Reply(np.asarray(reply, dtype=np.float64))
-        self._answered = (state.episode, state.sim_time, sent)
-        self._send(state, sent)
+    def _reply(self, state: State, reply: Reply) -> None:
+        self._answered = (state.episode, state.sim_time, reply)
+        self._send(state, reply)
 
     def _await_plan(self, state: State, stop: threading.Event | None) -> None:
         """``plan_sync``: wait for a plan made at ``state``'s sim time (or a later episode)."""
@@ -477,7 +475,6 @@ class ControlLogic:
                 self.resets += 1
             self.controller.reset()
             self._last_ctrl = None
-            self._planned_from = None
             self._episode = state.episode
         plan = self._plan_for(state)
         if plan is None:
@@ -487,14 +484,14 @@ class ControlLogic:
                         self._unanswered = state  # answered when its plan arrives
                 return Answer.WAIT
             zero = np.zeros(self.ccfg.nu)
-            self._reply(state, zero)
+            self._reply(state, Reply(zero))
             self._last_ctrl = zero
             return Answer.ZERO
         if plan.status != "action":
             # the planner has nothing to do (idle_success, idle_fail): hold the robot, so
             # that a lock-step bridge goes on and the planner sees what happens next
             hold = self.scenario.hold_command(self._last_ctrl)
-            self._reply(state, hold)
+            self._reply(state, Reply(hold))
             self._last_ctrl = hold
             return Answer.HOLD
         self._step(state, plan)
@@ -515,12 +512,10 @@ class ControlLogic:
             state0 = advance_state(m, d, state0, self._last_ctrl, ahead)
             env = env.ahead(ahead)
         start = state.sim_time + ahead
-        if self._planned_from is not None:  # the warm start moves by the periods that passed
-            self.controller.advance(max(start - self._planned_from, 0.0) / self.control_period)
+        self.controller.plan_from(start, self.control_period)  # the warm start moves with it
         self.pool.bind(state0, env, bound.costs, specs, self.spec)
         capture = Capture(self.pool)  # keeps the samples and costs (no copy) for detail queries
         result = self.controller.step(bound.alternatives, capture)
-        self._planned_from = start
         command = result.command
         if np.all(np.isfinite(command)):
             reply = Reply(command, result.plan, start, self.control_period)

@@ -281,8 +281,8 @@ class ControllerNode(Service):
             ctrl=reply.ctrl,
             for_sim_time=state.sim_time,
             plan=reply.plan,
-            plan_start=reply.plan_start if reply.plan is not None else None,
-            plan_step=reply.plan_step if reply.plan is not None else None,
+            plan_start=reply.plan_start,
+            plan_step=reply.plan_step,
         )
         self._sent.append((cmd.seq, cmd.wall_time))
         self._cmd.put(cmd)

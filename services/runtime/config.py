@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+import logging
 import os
 import re
 from collections.abc import Mapping
@@ -40,12 +41,13 @@ from .json5 import load_json5
 
 __all__ = [
     "ENV_PREFIX",
-    "PROTECT_HINT",
     "BusSettings",
     "ConfigError",
     "add_bus_arguments",
+    "add_insecure_argument",
     "check_environment",
     "exposure_problem",
+    "exposure_refusal",
     "is_loopback",
     "load_settings",
     "settings_from_args",
@@ -185,7 +187,7 @@ class BusSettings(BaseSettings):
 
 
 #: What a listen beyond loopback needs, named in its refusal.
-PROTECT_HINT = (
+_PROTECT_HINT = (
     "listen on tls/ with a login (M3P2I_CERT, M3P2I_KEY and M3P2I_AUTH_DICTIONARY, or "
     "M3P2I_ZENOH_CONFIG; certificates from deploy/make-tls.sh, roles from `m3p2i acl`, "
     "compose: docker-compose.tls.yml), or say --insecure"
@@ -228,6 +230,29 @@ def exposure_problem(settings: BusSettings) -> str | None:
             )
         if not login:
             return f"{endpoint} has TLS but no login: anyone with the CA can command the robot"
+    return None
+
+
+def add_insecure_argument(parser: argparse.ArgumentParser) -> None:
+    """``--insecure``: the one way past :func:`exposure_refusal`."""
+    parser.add_argument(
+        "--insecure", action="store_true",
+        help="listen beyond loopback without TLS and a login (anyone who reaches the port "
+        "can command the robot)",
+    )  # fmt: skip
+
+
+def exposure_refusal(
+    settings: BusSettings, insecure: bool, log: logging.Logger | logging.LoggerAdapter[Any]
+) -> str | None:
+    """Why a router of ``settings`` must not start (:func:`exposure_problem` and what to do
+    instead), or None: protected, or ``insecure`` (then the problem is logged once)."""
+    exposed = exposure_problem(settings)
+    if exposed is None:
+        return None
+    if not insecure:
+        return f"{exposed}; {_PROTECT_HINT}"
+    log.warning("--insecure: %s", exposed)
     return None
 
 

@@ -23,11 +23,11 @@ from typing import Self
 import zenoh
 
 from .config import (
-    PROTECT_HINT,
     BusSettings,
     ConfigError,
     add_bus_arguments,
-    exposure_problem,
+    add_insecure_argument,
+    exposure_refusal,
     load_settings,
     settings_from_args,
 )
@@ -88,11 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run a router until SIGINT/SIGTERM."""
     parser = add_bus_arguments(argparse.ArgumentParser(description="m3p2i Zenoh router"))
     parser.add_argument("--log-level", default="INFO")
-    parser.add_argument(
-        "--insecure", action="store_true",
-        help="listen beyond loopback without TLS and a login (anyone who reaches it can "
-        "command the robot)",
-    )  # fmt: skip
+    add_insecure_argument(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     stop = threading.Event()
@@ -111,12 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:  # no listen endpoint
         print(f"m3p2i serve router: error: listen: {exc}", file=sys.stderr)
         return 2
-    if (exposed := exposure_problem(settings)) is not None:
-        if not args.insecure:
-            print(f"m3p2i serve router: error: listen: {exposed}; {PROTECT_HINT}",
-                  file=sys.stderr)  # fmt: skip
-            return 2
-        _log.warning("--insecure: %s", exposed)
+    if (refusal := exposure_refusal(settings, args.insecure, _log)) is not None:
+        print(f"m3p2i serve router: error: listen: {refusal}", file=sys.stderr)
+        return 2
     try:
         router.start()
     except zenoh.ZError as exc:  # e.g. a malformed access_control block: Zenoh names it

@@ -81,3 +81,19 @@ def test_before_the_first_iteration_and_after_a_reset_nothing_moves() -> None:
     c.reset()
     c.advance(3.0)
     assert np.array_equal(c.u, np.zeros_like(c.u)) and not c.means
+
+
+def test_plan_from_moves_the_warm_start_by_the_periods_since_the_last_plans_time() -> None:
+    c = M3P2I(cfg(horizon=8, alpha_u=0.5), seed=4)
+    evaluate = quadratic_evaluator({"a": np.linspace(-2, 2, 8)[:, None], "b": 1.0})
+    steps: list[float] = []
+    advance = c.advance
+    c.advance = lambda s: (steps.append(s), advance(s))[1]  # type: ignore[method-assign]
+    c.plan_from(1.0, 0.04)  # before the first iteration: nothing to move
+    res = c.step([Alternative("a"), Alternative("b")], evaluate)
+    c.plan_from(1.1, 0.04)
+    assert steps == [pytest.approx(2.5)]
+    np.testing.assert_allclose(c.u, shift_by(res.plan, 2.5))
+    c.reset()
+    c.plan_from(2.0, 0.04)
+    assert len(steps) == 1, "a reset forgets the last plan and its time"
